@@ -1,0 +1,145 @@
+//! Every command-line definition of `rigidflow`, in one place (clap derive).
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::camera::Intrinsics;
+use crate::import::DepthEncoding;
+use crate::log::{OutputCompression, RgbdOptions};
+
+/// Per-pixel rigidity, camera motion and 3D scene flow from RGB-D logs.
+///
+/// rigidflow reads RGB-D recordings (ROS 2 MCAP: sensor_msgs Image/CompressedImage,
+/// CameraInfo, tf) and estimates, for every consecutive frame pair, the optical flow,
+/// which pixels are static, the camera's own motion, the ego-motion flow, the projected
+/// scene flow and the 3D scene flow (Lv et al., ECCV 2018).
+///
+/// Run without a command to run the main job on the built-in sample.
+///
+/// Exit codes: 0 ok, 1 error, 2 bad arguments, 3 finished with data loss (a damaged
+/// input was read up to the damage).
+#[derive(Debug, Parser)]
+#[command(
+    name = "rigidflow",
+    version,
+    about,
+    long_about,
+    propagate_version = true
+)]
+pub struct Cli {
+    /// What to do; without one, the built-in sample is inspected.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// The commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Describe a log: topics, schemas, counts, image encodings, rates, and the RGB-D
+    /// stream(s) found and how they pair.
+    Inspect(InspectArgs),
+    /// Convert a data-set folder (TUM RGB-D, Sintel, Redwood/Open3D) into an RGB-D MCAP log.
+    Import(ImportArgs),
+}
+
+/// How to find the RGB-D stream in a log.
+#[derive(Debug, Args, Clone)]
+pub struct StreamArgs {
+    /// Colour topic (default: found by schema and name; RealSense names first).
+    #[arg(long, value_name = "TOPIC")]
+    pub color_topic: Option<String>,
+    /// Depth topic, registered to colour (default: found by schema and name).
+    #[arg(long, value_name = "TOPIC")]
+    pub depth_topic: Option<String>,
+    /// CameraInfo topic (default: the RealSense one, else the one nearest the colour topic).
+    #[arg(long, value_name = "TOPIC")]
+    pub camera_info_topic: Option<String>,
+    /// Largest colour-depth stamp difference of a pair, milliseconds (as TUM's associate.py).
+    #[arg(long, value_name = "MS", default_value_t = 20.0)]
+    pub max_dt_ms: f64,
+}
+
+impl StreamArgs {
+    /// The reader options these flags ask for.
+    pub fn options(&self, intrinsics: Option<Intrinsics>) -> RgbdOptions {
+        RgbdOptions {
+            color_topic: self.color_topic.clone(),
+            depth_topic: self.depth_topic.clone(),
+            camera_info_topic: self.camera_info_topic.clone(),
+            max_dt_ns: (self.max_dt_ms.max(0.0) * 1e6).round() as u64,
+            intrinsics,
+        }
+    }
+}
+
+/// Pinhole intrinsics given on the command line (all four or none).
+#[derive(Debug, Args, Clone, Default)]
+pub struct IntrinsicsArgs {
+    /// Focal length x, pixels.
+    #[arg(long, requires_all = ["fy", "cx", "cy"])]
+    pub fx: Option<f64>,
+    /// Focal length y, pixels.
+    #[arg(long, requires_all = ["fx", "cx", "cy"])]
+    pub fy: Option<f64>,
+    /// Principal point x, pixels.
+    #[arg(long, requires_all = ["fx", "fy", "cy"])]
+    pub cx: Option<f64>,
+    /// Principal point y, pixels.
+    #[arg(long, requires_all = ["fx", "fy", "cx"])]
+    pub cy: Option<f64>,
+}
+
+impl IntrinsicsArgs {
+    /// The intrinsics, when given.
+    pub fn get(&self) -> Option<Intrinsics> {
+        Some(Intrinsics::new(self.fx?, self.fy?, self.cx?, self.cy?))
+    }
+}
+
+/// `rigidflow inspect`.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// The MCAP log.
+    pub file: PathBuf,
+    /// Stream selection.
+    #[command(flatten)]
+    pub stream: StreamArgs,
+}
+
+/// Data-set formats `import` reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ImportFormat {
+    /// TUM RGB-D: rgb.txt, depth.txt, depth PNG / 5000, optional groundtruth.txt.
+    Tum,
+    /// MPI Sintel: frame_XXXX.png, .dpt depth, optional .cam.
+    Sintel,
+    /// Redwood / Open3D: color/, depth/ (mm), camera_*.json, trajectory.log.
+    Redwood,
+}
+
+/// `rigidflow import`.
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// The folder's format.
+    #[arg(value_enum)]
+    pub format: ImportFormat,
+    /// The data-set folder.
+    pub dir: PathBuf,
+    /// Output MCAP log.
+    #[arg(short, long, value_name = "OUT.mcap")]
+    pub output: PathBuf,
+    /// Intrinsics (TUM default: freiburg1 517.3 516.5 318.6 255.3; Sintel: from .cam;
+    /// Redwood: from camera_*.json).
+    #[command(flatten)]
+    pub intrinsics: IntrinsicsArgs,
+    /// Frame rate for formats without timestamps (Sintel, Redwood).
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// How depth is written (default 16UC1 millimetres; Sintel 32FC1 metres).
+    #[arg(long, value_enum)]
+    pub depth_encoding: Option<DepthEncoding>,
+    /// Chunk compression.
+    #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
+    pub compression: OutputCompression,
+}

@@ -1,0 +1,16 @@
+//! rigidflow: per-pixel rigidity, camera motion, ego-motion flow, projected scene flow
+//! and 3D scene flow from RGB-D logs, after Lv et al., "Learning Rigidity in Dynamic
+//! Scenes with a Moving Camera for 3D Motion Field Estimation" (ECCV 2018).
+
+pub mod camera;
+// The flow module is being written beside this change; only its consistency check is
+// wired until it lands.
+pub mod flow {
+    //! Optical flow (DESIGN.md "flow" stage).
+    pub mod consistency;
+}
+pub mod cli;
+pub mod commands;
+pub mod frame;
+pub mod import;
+pub mod log;

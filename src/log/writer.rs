@@ -1,0 +1,404 @@
+//! Deterministic MCAP writing of ROS 2 messages: `ros2` profile, `ros2msg` schemas,
+//! `cdr` bodies, chunked and indexed with a summary, optional zstd or lz4.
+//!
+//! Nothing host- or time-dependent goes into the file: the same calls give
+//! byte-identical output. Output goes to `NAME.partial` and is renamed to `NAME` only
+//! by [`LogWriter::finish`], so an interrupted run never leaves a file that looks whole.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use mcap::records::MessageHeader;
+use mcap::{Compression, WriteOptions, Writer};
+use serde::Serialize;
+
+use super::ros::{self, encode_cdr};
+use super::schema::ros2msg_definition;
+use super::LogError;
+use crate::camera::Intrinsics;
+use crate::frame::Plane;
+
+/// Chunk compression of an output log.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum OutputCompression {
+    /// Uncompressed chunks (fastest to write and read).
+    None,
+    /// zstd chunks (smallest files).
+    #[default]
+    Zstd,
+    /// lz4 chunks (fast, moderately small).
+    Lz4,
+}
+
+/// Writes a ROS 2 MCAP log.
+pub struct LogWriter {
+    path: PathBuf,
+    partial_path: PathBuf,
+    writer: Writer<BufWriter<File>>,
+    channels: BTreeMap<String, u16>,
+    sequences: BTreeMap<u16, u32>,
+    messages: u64,
+}
+
+fn mcap_err(path: &Path, e: mcap::McapError) -> LogError {
+    LogError::Write {
+        path: path.to_path_buf(),
+        detail: e.to_string(),
+    }
+}
+
+impl LogWriter {
+    /// Starts writing `path` (through `path.partial` until [`LogWriter::finish`]).
+    pub fn create(path: &Path, compression: OutputCompression) -> Result<Self, LogError> {
+        let mut partial = path.as_os_str().to_owned();
+        partial.push(".partial");
+        let partial_path = PathBuf::from(partial);
+        let file = File::create(&partial_path).map_err(|cause| LogError::Io {
+            path: partial_path.clone(),
+            cause,
+        })?;
+        let options = WriteOptions::new()
+            .profile("ros2")
+            .library(concat!("rigidflow ", env!("CARGO_PKG_VERSION")))
+            .compression(match compression {
+                OutputCompression::None => None,
+                OutputCompression::Zstd => Some(Compression::Zstd),
+                OutputCompression::Lz4 => Some(Compression::Lz4),
+            })
+            .chunk_size(Some(4 << 20));
+        let writer = options
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(|e| mcap_err(path, e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            partial_path,
+            writer,
+            channels: BTreeMap::new(),
+            sequences: BTreeMap::new(),
+            messages: 0,
+        })
+    }
+
+    /// The final path of the log.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Messages written so far.
+    pub fn message_count(&self) -> u64 {
+        self.messages
+    }
+
+    fn channel(&mut self, topic: &str, schema_name: &str) -> Result<u16, LogError> {
+        if let Some(&id) = self.channels.get(topic) {
+            return Ok(id);
+        }
+        let text = ros2msg_definition(schema_name).ok_or_else(|| LogError::Write {
+            path: self.path.clone(),
+            detail: format!("no message definition for schema {schema_name}"),
+        })?;
+        let schema_id = self
+            .writer
+            .add_schema(schema_name, "ros2msg", text.as_bytes())
+            .map_err(|e| mcap_err(&self.path, e))?;
+        let id = self
+            .writer
+            .add_channel(schema_id, topic, "cdr", &BTreeMap::new())
+            .map_err(|e| mcap_err(&self.path, e))?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
+    }
+
+    /// Writes one message on `topic` (registering its channel and schema on first use),
+    /// with log and publish time `stamp_ns`.
+    pub fn write<T: Serialize>(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        stamp_ns: u64,
+        message: &T,
+    ) -> Result<(), LogError> {
+        let channel_id = self.channel(topic, schema_name)?;
+        let body = encode_cdr(message).map_err(|e| LogError::Write {
+            path: self.path.clone(),
+            detail: format!("encoding a message for {topic}: {e}"),
+        })?;
+        let seq = self.sequences.entry(channel_id).or_insert(0);
+        let header = MessageHeader {
+            channel_id,
+            sequence: *seq,
+            log_time: stamp_ns,
+            publish_time: stamp_ns,
+        };
+        *seq = seq.wrapping_add(1);
+        self.writer
+            .write_to_known_channel(&header, &body)
+            .map_err(|e| mcap_err(&self.path, e))?;
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Writes a `sensor_msgs/msg/Image` whose pixels are the little-endian bytes of
+    /// `plane`, `channels` values per pixel of `bytes_per_value` bytes each.
+    pub fn write_image_bytes(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        encoding: &str,
+        (width, height): (usize, usize),
+        data: Vec<u8>,
+    ) -> Result<(), LogError> {
+        let step = data.len() / height.max(1);
+        let msg = ros::Image {
+            header: header(stamp_ns, frame_id),
+            height: height as u32,
+            width: width as u32,
+            encoding: encoding.into(),
+            is_bigendian: 0,
+            step: step as u32,
+            data: data.into(),
+        };
+        self.write(topic, super::schema::IMAGE, stamp_ns, &msg)
+    }
+
+    /// Writes a colour plane as `rgb8`.
+    pub fn write_rgb8(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        plane: &Plane<[u8; 3]>,
+    ) -> Result<(), LogError> {
+        let data = plane.data.iter().flatten().copied().collect();
+        self.write_image_bytes(
+            topic,
+            stamp_ns,
+            frame_id,
+            "rgb8",
+            (plane.width, plane.height),
+            data,
+        )
+    }
+
+    /// Writes a byte mask as `mono8`.
+    pub fn write_mono8(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        plane: &Plane<u8>,
+    ) -> Result<(), LogError> {
+        self.write_image_bytes(
+            topic,
+            stamp_ns,
+            frame_id,
+            "mono8",
+            (plane.width, plane.height),
+            plane.data.clone(),
+        )
+    }
+
+    /// Writes a float plane with `N` channels as `32FC{N}`.
+    pub fn write_f32<const N: usize>(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        plane: &Plane<[f32; N]>,
+    ) -> Result<(), LogError> {
+        let data = plane
+            .data
+            .iter()
+            .flatten()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let encoding = format!("32FC{N}");
+        self.write_image_bytes(
+            topic,
+            stamp_ns,
+            frame_id,
+            &encoding,
+            (plane.width, plane.height),
+            data,
+        )
+    }
+
+    /// Writes depth in metres as `32FC1` (0 = invalid).
+    pub fn write_depth_32fc1(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        depth_m: &Plane<f32>,
+    ) -> Result<(), LogError> {
+        let data = depth_m.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.write_image_bytes(
+            topic,
+            stamp_ns,
+            frame_id,
+            "32FC1",
+            (depth_m.width, depth_m.height),
+            data,
+        )
+    }
+
+    /// Writes depth in metres as `16UC1` millimetres (rounded; 0 = invalid, values above
+    /// 65.535 m saturate).
+    pub fn write_depth_16uc1(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        depth_m: &Plane<f32>,
+    ) -> Result<(), LogError> {
+        let data = depth_m
+            .data
+            .iter()
+            .flat_map(|&d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
+            .collect();
+        self.write_image_bytes(
+            topic,
+            stamp_ns,
+            frame_id,
+            "16UC1",
+            (depth_m.width, depth_m.height),
+            data,
+        )
+    }
+
+    /// Writes a `sensor_msgs/msg/CameraInfo` for an undistorted pinhole camera.
+    pub fn write_camera_info(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        (width, height): (usize, usize),
+        k: &Intrinsics,
+    ) -> Result<(), LogError> {
+        let msg = camera_info(stamp_ns, frame_id, (width, height), k);
+        self.write(topic, super::schema::CAMERA_INFO, stamp_ns, &msg)
+    }
+
+    /// Writes a `geometry_msgs/msg/TransformStamped` mapping `child` coordinates into
+    /// `parent` coordinates.
+    pub fn write_transform_stamped(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        parent: &str,
+        child: &str,
+        parent_from_child: &crate::camera::Se3,
+    ) -> Result<(), LogError> {
+        let msg = transform_stamped(stamp_ns, parent, child, parent_from_child);
+        self.write(topic, super::schema::TRANSFORM_STAMPED, stamp_ns, &msg)
+    }
+
+    /// Writes a `tf2_msgs/msg/TFMessage` with one transform.
+    pub fn write_tf(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        parent: &str,
+        child: &str,
+        parent_from_child: &crate::camera::Se3,
+    ) -> Result<(), LogError> {
+        let msg = ros::TfMessage {
+            transforms: vec![transform_stamped(
+                stamp_ns,
+                parent,
+                child,
+                parent_from_child,
+            )],
+        };
+        self.write(topic, super::schema::TF_MESSAGE, stamp_ns, &msg)
+    }
+
+    /// Finishes the summary and index, flushes, and moves the file to its final name.
+    pub fn finish(mut self) -> Result<PathBuf, LogError> {
+        self.writer.finish().map_err(|e| mcap_err(&self.path, e))?;
+        let buf = self.writer.into_inner();
+        let file = buf.into_inner().map_err(|e| LogError::Io {
+            path: self.partial_path.clone(),
+            cause: e.into_error(),
+        })?;
+        file.sync_all().map_err(|cause| LogError::Io {
+            path: self.partial_path.clone(),
+            cause,
+        })?;
+        std::fs::rename(&self.partial_path, &self.path).map_err(|cause| LogError::Io {
+            path: self.path.clone(),
+            cause,
+        })?;
+        Ok(self.path)
+    }
+
+    /// Drops an unfinished log: removes the partial file.
+    pub fn abandon(self) {
+        let partial = self.partial_path.clone();
+        drop(self);
+        let _ = std::fs::remove_file(partial);
+    }
+}
+
+/// A `std_msgs/msg/Header`.
+pub fn header(stamp_ns: u64, frame_id: &str) -> ros::Header<'static> {
+    ros::Header {
+        stamp: ros::Time::from_ns(stamp_ns),
+        frame_id: frame_id.to_string().into(),
+    }
+}
+
+/// The `CameraInfo` of an undistorted pinhole camera.
+pub fn camera_info(
+    stamp_ns: u64,
+    frame_id: &str,
+    (width, height): (usize, usize),
+    k: &Intrinsics,
+) -> ros::CameraInfo<'static> {
+    ros::CameraInfo {
+        header: header(stamp_ns, frame_id),
+        height: height as u32,
+        width: width as u32,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [
+            k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+        binning_x: 0,
+        binning_y: 0,
+        roi: ros::RegionOfInterest::default(),
+    }
+}
+
+/// A `TransformStamped` from an SE(3).
+pub fn transform_stamped(
+    stamp_ns: u64,
+    parent: &str,
+    child: &str,
+    parent_from_child: &crate::camera::Se3,
+) -> ros::TransformStamped<'static> {
+    let t = parent_from_child.translation.vector;
+    let q = parent_from_child.rotation.quaternion();
+    ros::TransformStamped {
+        header: header(stamp_ns, parent),
+        child_frame_id: child.to_string().into(),
+        transform: ros::Transform {
+            translation: ros::Vector3 {
+                x: t.x,
+                y: t.y,
+                z: t.z,
+            },
+            rotation: ros::Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            },
+        },
+    }
+}

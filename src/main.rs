@@ -1,0 +1,25 @@
+//! The `rigidflow` command line: parses arguments (src/cli.rs), runs one command, and
+//! maps the result to an exit code (0 ok, 1 error, 2 bad arguments, 3 data loss).
+
+use std::process::ExitCode;
+
+use clap::Parser;
+use rigidflow::cli::{Cli, Command};
+use rigidflow::commands::{self, Outcome};
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Some(Command::Inspect(args)) => commands::inspect::run(args),
+        Some(Command::Import(args)) => commands::import::run(args),
+        None => commands::sample::run(),
+    };
+    match result {
+        Ok(Outcome::Complete) => ExitCode::SUCCESS,
+        Ok(Outcome::DataLoss) => ExitCode::from(3),
+        Err(e) => {
+            eprintln!("rigidflow: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
