@@ -1,0 +1,94 @@
+//! Helpers shared by the whole-tool tests: running the built binary, the shared data
+//! folder, and the Python venv with Foxglove's MCAP reader.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+/// What a run of the binary printed and returned.
+pub struct Run {
+    pub code: i32,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+/// Runs `rigidflow ARGS`, and fails the test if it panicked.
+pub fn rigidflow(args: &[&str]) -> Run {
+    let out = Command::new(env!("CARGO_BIN_EXE_rigidflow"))
+        .args(args)
+        .output()
+        .expect("run rigidflow");
+    let run = Run {
+        code: out.status.code().unwrap_or(-1),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+    };
+    assert!(
+        !run.stderr.contains("panicked"),
+        "rigidflow {args:?} panicked:\n{}",
+        run.stderr
+    );
+    assert!(
+        out.status.code().is_some(),
+        "rigidflow {args:?} was killed by a signal"
+    );
+    run
+}
+
+/// `../shared/data/NAME`, the third-party data beside the repository.
+pub fn shared_data(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: the tests need ../shared/data",
+        p.display()
+    );
+    p
+}
+
+/// The venv python with mcap + mcap-ros2-support (created on first use by scripts/pyenv.sh).
+pub fn python() -> &'static Path {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/pyenv.sh");
+        let out = Command::new("bash")
+            .arg(&script)
+            .output()
+            .expect("run scripts/pyenv.sh");
+        assert!(
+            out.status.success(),
+            "scripts/pyenv.sh failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    })
+}
+
+/// Runs scripts/read_with_python.py on `log` into `out_dir` and returns summary.json.
+pub fn read_with_python(log: &Path, out_dir: &Path) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/read_with_python.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(log)
+        .arg(out_dir)
+        .output()
+        .expect("run python reader");
+    assert!(
+        out.status.success(),
+        "Python reader failed on {}:\n{}",
+        log.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+/// The messages of `topic` in a Python summary.
+pub fn py_messages<'a>(summary: &'a serde_json::Value, topic: &str) -> &'a Vec<serde_json::Value> {
+    summary["topics"][topic]["messages"]
+        .as_array()
+        .unwrap_or_else(|| panic!("Python reader found no topic {topic}"))
+}

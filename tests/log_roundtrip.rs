@@ -1,0 +1,218 @@
+//! Reading what others and rigidflow itself wrote: the Python-written fixture, and a
+//! write → read round trip through every colour and depth encoding.
+
+mod common;
+use common::*;
+use std::borrow::Cow;
+use std::path::Path;
+
+use rigidflow::camera::Intrinsics;
+use rigidflow::frame::Plane;
+use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::ros::{Header, Image, Time};
+use rigidflow::log::{schema, LogReader, LogWriter, OutputCompression, RgbdOptions};
+
+fn frames(path: &Path, options: &RgbdOptions) -> Vec<rigidflow::frame::RgbdFrame> {
+    let reader = LogReader::open(path).unwrap();
+    let s = scan(&reader, |_| {}).unwrap();
+    assert!(s.damage.is_none());
+    let streams = s.rgbd_streams(path, options).unwrap();
+    RgbdReader::new(&reader, &streams)
+        .unwrap()
+        .map(|f| f.unwrap())
+        .collect()
+}
+
+/// The built-in sample was written by Foxglove's Python writer (scripts/make_sample.py):
+/// rigidflow decodes the same pixels and depths that Foxglove's Python reader does.
+#[test]
+fn the_python_written_fixture_reads_the_same_in_rust_and_python() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/tum_fr1_160x120.mcap");
+    let got = frames(&sample, &RgbdOptions::default());
+    assert_eq!(got.len(), 5);
+    let dir = tempfile::tempdir().unwrap();
+    let summary = read_with_python(&sample, dir.path());
+    let colors = py_messages(&summary, "/camera/color/image_raw");
+    let depths = py_messages(&summary, "/camera/aligned_depth_to_color/image_raw");
+    for (i, f) in got.iter().enumerate() {
+        assert_eq!((f.color.width, f.color.height), (160, 120));
+        let c = std::fs::read(dir.path().join(colors[i]["data_file"].as_str().unwrap())).unwrap();
+        let mine: Vec<u8> = f.color.data.iter().flatten().copied().collect();
+        assert!(mine == c, "frame {i} colour differs");
+        let d = std::fs::read(dir.path().join(depths[i]["data_file"].as_str().unwrap())).unwrap();
+        for (px, b) in f.depth_m.data.iter().zip(d.chunks_exact(2)) {
+            let mm = u16::from_le_bytes([b[0], b[1]]);
+            assert_eq!(*px, f32::from(mm) / 1000.0);
+        }
+        let stamp = &colors[i]["fields"]["header"]["stamp"];
+        let ns =
+            stamp["sec"].as_u64().unwrap() * 1_000_000_000 + stamp["nanosec"].as_u64().unwrap();
+        assert_eq!(f.stamp_ns, ns);
+        // scripts/make_sample.py scales freiburg1's intrinsics by 1/4.
+        assert!((f.intrinsics.fx - 517.3 / 4.0).abs() < 1e-9);
+    }
+}
+
+fn raw_image(
+    stamp_ns: u64,
+    encoding: &str,
+    w: u32,
+    h: u32,
+    step: u32,
+    data: Vec<u8>,
+    big: bool,
+) -> Image<'static> {
+    Image {
+        header: Header {
+            stamp: Time::from_ns(stamp_ns),
+            frame_id: "cam".into(),
+        },
+        height: h,
+        width: w,
+        encoding: encoding.to_string().into(),
+        is_bigendian: u8::from(big),
+        step,
+        data: Cow::Owned(data),
+    }
+}
+
+/// Every colour encoding (with row padding) and both depth encodings in both byte
+/// orders survive writing and reading back; compression choices do not change content.
+#[test]
+fn every_encoding_round_trips() {
+    let (w, h) = (5usize, 3usize);
+    let rgb: Vec<[u8; 3]> = (0..w * h)
+        .map(|i| [i as u8, (i * 7) as u8, (i * 13) as u8])
+        .collect();
+    let depth_mm: Vec<u16> = (0..w * h)
+        .map(|i| if i % 4 == 0 { 0 } else { 500 + i as u16 * 37 })
+        .collect();
+    let k = Intrinsics::new(100.0, 101.0, 2.0, 1.0);
+    for compression in [
+        OutputCompression::None,
+        OutputCompression::Zstd,
+        OutputCompression::Lz4,
+    ] {
+        for (enc, bpp) in [
+            ("rgb8", 3),
+            ("bgr8", 3),
+            ("rgba8", 4),
+            ("bgra8", 4),
+            ("mono8", 1),
+        ] {
+            for (denc, big) in [
+                ("16UC1", false),
+                ("16UC1", true),
+                ("32FC1", false),
+                ("32FC1", true),
+            ] {
+                let dir = tempfile::tempdir().unwrap();
+                let path = dir.path().join("rt.mcap");
+                let mut writer = LogWriter::create(&path, compression).unwrap();
+                let step = (w * bpp + 3) as u32; // 3 padding bytes per row
+                let mut cdata = Vec::new();
+                for y in 0..h {
+                    for x in 0..w {
+                        let [r, g, b] = rgb[y * w + x];
+                        match enc {
+                            "rgb8" => cdata.extend([r, g, b]),
+                            "bgr8" => cdata.extend([b, g, r]),
+                            "rgba8" => cdata.extend([r, g, b, 255]),
+                            "bgra8" => cdata.extend([b, g, r, 255]),
+                            _ => cdata.push(r),
+                        }
+                    }
+                    cdata.extend([0xAA; 3]);
+                }
+                let mut ddata = Vec::new();
+                for &mm in &depth_mm {
+                    if denc == "16UC1" {
+                        ddata.extend(if big {
+                            mm.to_be_bytes()
+                        } else {
+                            mm.to_le_bytes()
+                        });
+                    } else {
+                        let m = if mm == 0 {
+                            f32::NAN
+                        } else {
+                            f32::from(mm) / 1000.0
+                        };
+                        ddata.extend(if big {
+                            m.to_be_bytes()
+                        } else {
+                            m.to_le_bytes()
+                        });
+                    }
+                }
+                let dbpp = if denc == "16UC1" { 2 } else { 4 };
+                for t in 0..3u64 {
+                    let stamp = 1_000_000_000 + t * 33_000_000;
+                    let c = raw_image(stamp, enc, w as u32, h as u32, step, cdata.clone(), false);
+                    writer
+                        .write("/cam/color", schema::IMAGE, stamp, &c)
+                        .unwrap();
+                    let d = raw_image(
+                        stamp + 1_000_000,
+                        denc,
+                        w as u32,
+                        h as u32,
+                        (w * dbpp) as u32,
+                        ddata.clone(),
+                        big,
+                    );
+                    writer
+                        .write("/cam/depth", schema::IMAGE, stamp + 1_000_000, &d)
+                        .unwrap();
+                    writer
+                        .write_camera_info("/cam/camera_info", stamp, "cam", (w, h), &k)
+                        .unwrap();
+                }
+                writer.finish().unwrap();
+                let got = frames(&path, &RgbdOptions::default());
+                assert_eq!(got.len(), 3, "{enc} {denc}");
+                for f in &got {
+                    let want: Vec<[u8; 3]> = if enc == "mono8" {
+                        rgb.iter().map(|p| [p[0]; 3]).collect()
+                    } else {
+                        rgb.clone()
+                    };
+                    assert_eq!(f.color, Plane::from_vec(w, h, want).unwrap(), "{enc}");
+                    for (got_m, &mm) in f.depth_m.data.iter().zip(&depth_mm) {
+                        assert!(
+                            (got_m - f32::from(mm) / 1000.0).abs() < 1e-6,
+                            "{denc} big={big}"
+                        );
+                    }
+                    assert_eq!(f.intrinsics, k);
+                }
+            }
+        }
+    }
+}
+
+/// The same messages give byte-identical files.
+#[test]
+fn writing_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut bytes = Vec::new();
+    for name in ["a.mcap", "b.mcap"] {
+        let path = dir.path().join(name);
+        let mut w = LogWriter::create(&path, OutputCompression::Zstd).unwrap();
+        let img = Plane::filled(8, 4, [1u8, 2, 3]);
+        for t in 0..10 {
+            w.write_rgb8("/c", t * 1000, "cam", &img).unwrap();
+            w.write_tf(
+                "/tf",
+                t * 1000,
+                "world",
+                "cam",
+                &rigidflow::camera::Se3::identity(),
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+        bytes.push(std::fs::read(&path).unwrap());
+    }
+    assert!(bytes[0] == bytes[1]);
+}
