@@ -43,23 +43,30 @@ pub fn sample_flow_bilinear(flow: &FlowField, x: f32, y: f32) -> Option<[f32; 2]
 /// [`OCCLUDED`] where the round trip misses by more than `threshold_px`, where the
 /// forward flow leaves the image, or where either flow is not finite; 0 elsewhere.
 pub fn occlusion_mask(forward: &FlowField, backward: &FlowField, threshold_px: f32) -> Mask {
+    use rayon::prelude::*;
     let mut mask = Mask::filled(forward.width, forward.height, OCCLUDED);
-    for y in 0..forward.height {
-        for x in 0..forward.width {
-            let [du, dv] = *forward.at(x, y);
-            if !(du.is_finite() && dv.is_finite()) {
-                continue;
+    let width = forward.width.max(1);
+    // Rows are independent; each pixel's value depends only on its inputs, so the
+    // result is the same whatever the thread count.
+    mask.data
+        .par_chunks_mut(width)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate() {
+                let [du, dv] = *forward.at(x, y);
+                if !(du.is_finite() && dv.is_finite()) {
+                    continue;
+                }
+                let (x1, y1) = (x as f32 + du, y as f32 + dv);
+                let Some([bu, bv]) = sample_flow_bilinear(backward, x1, y1) else {
+                    continue;
+                };
+                let (ex, ey) = (du + bu, dv + bv);
+                if (ex * ex + ey * ey).sqrt() <= threshold_px {
+                    *out = 0;
+                }
             }
-            let (x1, y1) = (x as f32 + du, y as f32 + dv);
-            let Some([bu, bv]) = sample_flow_bilinear(backward, x1, y1) else {
-                continue;
-            };
-            let (ex, ey) = (du + bu, dv + bv);
-            if (ex * ex + ey * ey).sqrt() <= threshold_px {
-                *mask.at_mut(x, y) = 0;
-            }
-        }
-    }
+        });
     mask
 }
 

@@ -1,0 +1,471 @@
+//! The motion fields of a frame pair (paper section 3, equations 3-5): ego-motion flow,
+//! projected scene flow and 3D scene flow, from depth, optical flow and the camera
+//! motion C1 (frame-t camera coordinates → frame-(t+1) camera coordinates).
+//!
+//! With `π` the projection, `π⁻¹(u, z)` the back-projection at depth `z`, `x₀ = π⁻¹(u₀, z₀)`
+//! the frame-t point of pixel `u₀` and `δu^of` the optical flow:
+//!
+//! - eq. 3, 3D scene flow: `δx = C1⁻¹ π⁻¹(u₀ + δu^of, z₁) − π⁻¹(u₀, z₀)`, metres in
+//!   frame-t camera coordinates (zero for a static point);
+//! - eq. 4, ego-motion flow: `δu^cm = π(C1 x₀) − π(x₀)`, the flow the pixel would have if
+//!   its point were static;
+//! - eq. 5, projected scene flow: `δu^sf = δu^of − δu^cm`, the 2D flow due to scene motion
+//!   alone.
+//!
+//! Every field is NaN where it is unknown: invalid depth (0 by the [`DepthImage`]
+//! convention, or not finite), a point behind the camera, a flow target outside frame t+1.
+
+use nalgebra::Point3;
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::camera::{Intrinsics, Se3};
+use crate::frame::{DepthImage, FlowField, Plane};
+
+/// 3D scene flow in metres, frame-t camera coordinates, `[dx, dy, dz]` per pixel.
+pub type SceneFlowField = Plane<[f32; 3]>;
+
+/// Above this ratio between the largest and smallest of the four depths around a
+/// sub-pixel position, [`sample_depth_m`] takes the nearest pixel instead of
+/// interpolating, so that no point is invented between a foreground and a background.
+pub const DEPTH_DISCONTINUITY_RATIO: f64 = 1.1;
+
+/// The three motion fields of a frame pair, all on the pixel grid of frame t.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MotionFields {
+    /// Eq. 4: flow induced by the camera motion alone, pixels; NaN where depth is invalid.
+    pub ego_motion_flow: FlowField,
+    /// Eq. 5: optical flow minus ego-motion flow, pixels; NaN where either is unknown.
+    pub projected_scene_flow: FlowField,
+    /// Eq. 3: 3D scene flow, metres in frame-t camera coordinates; NaN where unknown.
+    pub scene_flow_m: SceneFlowField,
+}
+
+/// Why the motion fields could not be computed.
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum MotionError {
+    /// An input plane's size differs from frame t's depth.
+    #[error("{what} is {found:?} pixels but the frame-t depth is {expected:?}")]
+    SizeMismatch {
+        /// Which input.
+        what: &'static str,
+        /// `(width, height)` of the frame-t depth.
+        expected: (usize, usize),
+        /// `(width, height)` of the offending input.
+        found: (usize, usize),
+    },
+    /// Focal lengths not positive or parameters not finite.
+    #[error("invalid camera intrinsics {0:?}")]
+    InvalidIntrinsics(Intrinsics),
+}
+
+/// True for a usable depth reading (the [`DepthImage`] convention: 0 marks invalid).
+#[inline]
+fn valid_depth(depth_m: f32) -> bool {
+    depth_m.is_finite() && depth_m > 0.0
+}
+
+fn check_size<T>(
+    what: &'static str,
+    plane: &Plane<T>,
+    expected: (usize, usize),
+) -> Result<(), MotionError> {
+    let found = (plane.width, plane.height);
+    if found == expected && plane.data.len() == found.0 * found.1 {
+        Ok(())
+    } else {
+        Err(MotionError::SizeMismatch {
+            what,
+            expected,
+            found,
+        })
+    }
+}
+
+fn check_intrinsics(intrinsics: &Intrinsics) -> Result<(), MotionError> {
+    if intrinsics.is_valid() {
+        Ok(())
+    } else {
+        Err(MotionError::InvalidIntrinsics(*intrinsics))
+    }
+}
+
+/// Depth of `depth_m` at sub-pixel position `(x, y)` (pixel centres at integers), metres;
+/// `None` outside the image or without a valid reading.
+///
+/// Interpolates *inverse* depth bilinearly when the four surrounding pixels are valid and
+/// within [`DEPTH_DISCONTINUITY_RATIO`] of one another: inverse depth is affine in the
+/// pixel coordinates on a plane, so this is exact on planar surfaces. Otherwise (an edge
+/// of the image, an invalid neighbour, a depth discontinuity) it takes the nearest pixel.
+pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
+    let (w, h) = (depth_m.width, depth_m.height);
+    if w == 0 || h == 0 || depth_m.data.len() != w * h {
+        return None;
+    }
+    // `!(a && b)` form so that NaN coordinates are rejected too.
+    if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
+        return None;
+    }
+    let (fx, fy) = (x.floor(), y.floor());
+    if fx >= 0.0 && fy >= 0.0 && fx + 1.0 <= (w - 1) as f64 && fy + 1.0 <= (h - 1) as f64 {
+        let (x0, y0) = (fx as usize, fy as usize);
+        let d = [
+            *depth_m.at(x0, y0),
+            *depth_m.at(x0 + 1, y0),
+            *depth_m.at(x0, y0 + 1),
+            *depth_m.at(x0 + 1, y0 + 1),
+        ];
+        if d.iter().all(|&v| valid_depth(v)) {
+            let lo = d.iter().copied().fold(f32::INFINITY, f32::min) as f64;
+            let hi = d.iter().copied().fold(0.0f32, f32::max) as f64;
+            if hi <= lo * DEPTH_DISCONTINUITY_RATIO {
+                let (ax, ay) = (x - fx, y - fy);
+                let inv = |v: f32| 1.0 / v as f64;
+                let top = inv(d[0]) * (1.0 - ax) + inv(d[1]) * ax;
+                let bottom = inv(d[2]) * (1.0 - ax) + inv(d[3]) * ax;
+                return Some(1.0 / (top * (1.0 - ay) + bottom * ay));
+            }
+        }
+    }
+    let xn = (x.round().max(0.0) as usize).min(w - 1);
+    let yn = (y.round().max(0.0) as usize).min(h - 1);
+    let d = *depth_m.at(xn, yn);
+    valid_depth(d).then_some(d as f64)
+}
+
+/// Eq. 4 at one pixel: the ego-motion flow of pixel `(u, v)` at depth `depth_m`, i.e.
+/// `π(C1 π⁻¹(u, z)) − u`; `None` when the moved point is behind the camera.
+#[inline]
+pub fn ego_motion_flow_at(
+    intrinsics: &Intrinsics,
+    cam1_from_cam0: &Se3,
+    u: f64,
+    v: f64,
+    depth_m: f64,
+) -> Option<[f64; 2]> {
+    let p0 = intrinsics.unproject(u, v, depth_m);
+    let uv1 = intrinsics.project(&(cam1_from_cam0 * p0))?;
+    Some([uv1.x - u, uv1.y - v])
+}
+
+/// Eq. 3 at one pixel: the 3D scene flow of pixel `(u, v)` with frame-t depth `depth0_m`
+/// and optical flow `flow`, the frame-(t+1) depth sampled at the flow target; `None`
+/// where the target is outside frame t+1 or has no valid depth.
+#[inline]
+pub fn scene_flow_at(
+    intrinsics: &Intrinsics,
+    cam0_from_cam1: &Se3,
+    depth1_m: &DepthImage,
+    u: f64,
+    v: f64,
+    depth0_m: f64,
+    flow: [f64; 2],
+) -> Option<[f64; 3]> {
+    let (u1, v1) = (u + flow[0], v + flow[1]);
+    let z1 = sample_depth_m(depth1_m, u1, v1)?;
+    let p1_in_cam0: Point3<f64> = cam0_from_cam1 * intrinsics.unproject(u1, v1, z1);
+    let d = p1_in_cam0 - intrinsics.unproject(u, v, depth0_m);
+    Some([d.x, d.y, d.z])
+}
+
+/// Eq. 4 over the image: the ego-motion flow of frame t under camera motion
+/// `cam1_from_cam0`, NaN where the depth is invalid or the moved point is behind the
+/// camera.
+pub fn ego_motion_flow(
+    intrinsics: &Intrinsics,
+    depth0_m: &DepthImage,
+    cam1_from_cam0: &Se3,
+) -> Result<FlowField, MotionError> {
+    check_intrinsics(intrinsics)?;
+    let size = (depth0_m.width, depth0_m.height);
+    check_size("frame-t depth", depth0_m, size)?;
+    let mut out = FlowField::filled(size.0, size.1, [f32::NAN; 2]);
+    if size.0 == 0 {
+        return Ok(out);
+    }
+    out.data
+        .par_chunks_mut(size.0)
+        .zip(depth0_m.data.par_chunks(size.0))
+        .enumerate()
+        .for_each(|(y, (out_row, depth_row))| {
+            for (x, (o, &d)) in out_row.iter_mut().zip(depth_row).enumerate() {
+                if !valid_depth(d) {
+                    continue;
+                }
+                if let Some([du, dv]) =
+                    ego_motion_flow_at(intrinsics, cam1_from_cam0, x as f64, y as f64, d as f64)
+                {
+                    *o = [du as f32, dv as f32];
+                }
+            }
+        });
+    Ok(out)
+}
+
+/// Eq. 5 over the image: optical flow minus ego-motion flow (NaN propagates).
+pub fn projected_scene_flow(
+    optical_flow: &FlowField,
+    ego_motion_flow: &FlowField,
+) -> Result<FlowField, MotionError> {
+    let size = (ego_motion_flow.width, ego_motion_flow.height);
+    check_size("ego-motion flow", ego_motion_flow, size)?;
+    check_size("optical flow", optical_flow, size)?;
+    let data = optical_flow
+        .data
+        .iter()
+        .zip(&ego_motion_flow.data)
+        .map(|(of, cm)| [of[0] - cm[0], of[1] - cm[1]])
+        .collect();
+    Ok(FlowField {
+        width: size.0,
+        height: size.1,
+        data,
+    })
+}
+
+/// Eq. 3 over the image: 3D scene flow in metres, frame-t camera coordinates, from the
+/// depths of both frames, the optical flow t → t+1 and the camera motion; NaN where the
+/// frame-t depth is invalid, the flow is not finite, or the flow target is outside
+/// frame t+1 or has no valid depth.
+pub fn scene_flow(
+    intrinsics: &Intrinsics,
+    depth0_m: &DepthImage,
+    depth1_m: &DepthImage,
+    optical_flow: &FlowField,
+    cam1_from_cam0: &Se3,
+) -> Result<SceneFlowField, MotionError> {
+    check_intrinsics(intrinsics)?;
+    let size = (depth0_m.width, depth0_m.height);
+    check_size("frame-t depth", depth0_m, size)?;
+    check_size("frame-(t+1) depth", depth1_m, size)?;
+    check_size("optical flow", optical_flow, size)?;
+    let cam0_from_cam1 = cam1_from_cam0.inverse();
+    let mut out = SceneFlowField::filled(size.0, size.1, [f32::NAN; 3]);
+    if size.0 == 0 {
+        return Ok(out);
+    }
+    out.data
+        .par_chunks_mut(size.0)
+        .enumerate()
+        .for_each(|(y, out_row)| {
+            for (x, o) in out_row.iter_mut().enumerate() {
+                let d0 = *depth0_m.at(x, y);
+                let [du, dv] = *optical_flow.at(x, y);
+                if !valid_depth(d0) || !du.is_finite() || !dv.is_finite() {
+                    continue;
+                }
+                let flow = [du as f64, dv as f64];
+                if let Some(sf) = scene_flow_at(
+                    intrinsics,
+                    &cam0_from_cam1,
+                    depth1_m,
+                    x as f64,
+                    y as f64,
+                    d0 as f64,
+                    flow,
+                ) {
+                    *o = [sf[0] as f32, sf[1] as f32, sf[2] as f32];
+                }
+            }
+        });
+    Ok(out)
+}
+
+/// All three motion fields of a pair (equations 3-5), from the intrinsics, the depths of
+/// frames t and t+1 (metres, 0 = invalid), the optical flow t → t+1 and the camera
+/// motion C1 (`cam1_from_cam0`, e.g. the refined pose).
+pub fn compose(
+    intrinsics: &Intrinsics,
+    depth0_m: &DepthImage,
+    depth1_m: &DepthImage,
+    optical_flow: &FlowField,
+    cam1_from_cam0: &Se3,
+) -> Result<MotionFields, MotionError> {
+    let scene_flow_m = scene_flow(intrinsics, depth0_m, depth1_m, optical_flow, cam1_from_cam0)?;
+    let ego_motion_flow = ego_motion_flow(intrinsics, depth0_m, cam1_from_cam0)?;
+    let projected_scene_flow = projected_scene_flow(optical_flow, &ego_motion_flow)?;
+    Ok(MotionFields {
+        ego_motion_flow,
+        projected_scene_flow,
+        scene_flow_m,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::refine::test_scene::Scene;
+    use nalgebra::Vector3;
+
+    /// Frame-t pixels whose flow target lies inside one surface of frame t+1 (all four
+    /// neighbours of the target see the same surface as the pixel), i.e. where depth
+    /// sampling is exact and the pixel is not occluded.
+    fn interior(scene: &Scene) -> Vec<(usize, usize)> {
+        let (f0, f1) = (scene.render(0), scene.render(1));
+        let mut out = Vec::new();
+        for y in 0..scene.height {
+            for x in 0..scene.width {
+                let [du, dv] = *f0.flow.at(x, y);
+                let (u, v) = (x as f64 + du as f64, y as f64 + dv as f64);
+                if !(u >= 0.0
+                    && v >= 0.0
+                    && u < (scene.width - 1) as f64
+                    && v < (scene.height - 1) as f64)
+                {
+                    continue;
+                }
+                let id = *f0.surface.at(x, y);
+                let (x0, y0) = (u.floor() as usize, v.floor() as usize);
+                let same = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)]
+                    .iter()
+                    .all(|&(a, b)| *f1.surface.at(a, b) == id);
+                if same {
+                    out.push((x, y));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn static_pixels_have_ego_flow_equal_to_flow_and_zero_scene_flow() {
+        // Proves eqs. 3-5 on the static scene: ego-motion flow equals the exact optical
+        // flow, projected scene flow is zero, and 3D scene flow is zero within 1e-4 m.
+        let scene = Scene::room(
+            160,
+            120,
+            (0.75, 0.65),
+            Se3::new(
+                Vector3::new(0.12, -0.05, 0.08),
+                Vector3::new(0.0, 0.05, 0.0),
+            ),
+        );
+        let (f0, f1) = (scene.render(0), scene.render(1));
+        let m = compose(
+            &scene.intrinsics,
+            &f0.depth,
+            &f1.depth,
+            &f0.flow,
+            &scene.cam1_from_cam0,
+        )
+        .unwrap();
+        let mut checked = 0;
+        for (x, y) in interior(&scene) {
+            if *f0.rigidity.at(x, y) != 255 {
+                continue;
+            }
+            let (of, cm) = (f0.flow.at(x, y), m.ego_motion_flow.at(x, y));
+            let psf = m.projected_scene_flow.at(x, y);
+            let sf = m.scene_flow_m.at(x, y);
+            assert!(
+                (of[0] - cm[0]).abs() < 1e-3 && (of[1] - cm[1]).abs() < 1e-3,
+                "({x},{y})"
+            );
+            assert!(psf[0].abs() < 1e-3 && psf[1].abs() < 1e-3);
+            assert!(sf.iter().all(|c| c.abs() < 1e-4), "({x},{y}) {sf:?}");
+            checked += 1;
+        }
+        assert!(checked > 8000, "{checked}");
+    }
+
+    #[test]
+    fn moving_pixels_have_the_objects_own_3d_displacement() {
+        // Proves eq. 3 separates object from camera motion: on the moving panel the 3D
+        // scene flow equals M x₀ − x₀ (M the panel's motion in frame-t coordinates), and
+        // the projected scene flow is the optical flow minus the ego-motion flow, clearly
+        // non-zero.
+        let motion = Se3::new(
+            Vector3::new(0.12, -0.05, 0.08),
+            Vector3::new(0.0, 0.05, 0.0),
+        );
+        let scene = Scene::room(160, 120, (0.75, 0.65), motion);
+        let (f0, f1) = (scene.render(0), scene.render(1));
+        let k = scene.intrinsics;
+        let m = compose(&k, &f0.depth, &f1.depth, &f0.flow, &scene.cam1_from_cam0).unwrap();
+        let mut checked = 0;
+        for (x, y) in interior(&scene) {
+            if *f0.rigidity.at(x, y) != 0 {
+                continue;
+            }
+            let p0 = k.unproject(x as f64, y as f64, *f0.depth.at(x, y) as f64);
+            let truth = motion * p0 - p0;
+            let sf = m.scene_flow_m.at(x, y);
+            for c in 0..3 {
+                assert!(
+                    (sf[c] as f64 - truth[c]).abs() < 1e-4,
+                    "({x},{y}) {sf:?} vs {truth:?}"
+                );
+            }
+            let (of, cm, psf) = (
+                f0.flow.at(x, y),
+                m.ego_motion_flow.at(x, y),
+                m.projected_scene_flow.at(x, y),
+            );
+            assert_eq!(*psf, [of[0] - cm[0], of[1] - cm[1]]);
+            assert!(psf[0].hypot(psf[1]) > 2.0);
+            checked += 1;
+        }
+        assert!(checked > 4000, "{checked}");
+    }
+
+    #[test]
+    fn unknown_inputs_give_nan_and_bad_sizes_give_errors() {
+        // Proves the NaN convention (invalid depth at t, target outside t+1, invalid
+        // depth at the target) and the size check.
+        let k = Intrinsics::new(10.0, 10.0, 1.5, 1.5);
+        let mut d0 = DepthImage::filled(4, 4, 1.0);
+        *d0.at_mut(0, 0) = 0.0;
+        let mut d1 = DepthImage::filled(4, 4, 1.0);
+        *d1.at_mut(3, 3) = 0.0;
+        let mut flow = FlowField::filled(4, 4, [0.0, 0.0]);
+        *flow.at_mut(1, 0) = [10.0, 0.0];
+        let m = compose(&k, &d0, &d1, &flow, &Se3::identity()).unwrap();
+        assert!(m.ego_motion_flow.at(0, 0)[0].is_nan());
+        assert!(m.scene_flow_m.at(0, 0)[0].is_nan());
+        assert!(m.scene_flow_m.at(1, 0)[0].is_nan()); // target outside frame t+1
+        assert!(m.scene_flow_m.at(3, 3)[2].is_nan()); // no depth at the target
+        assert_eq!(*m.scene_flow_m.at(2, 2), [0.0, 0.0, 0.0]);
+        assert!(m.projected_scene_flow.at(0, 0)[1].is_nan());
+        let small = DepthImage::filled(3, 4, 1.0);
+        assert!(matches!(
+            compose(&k, &d0, &small, &flow, &Se3::identity()),
+            Err(MotionError::SizeMismatch {
+                what: "frame-(t+1) depth",
+                ..
+            })
+        ));
+        let bad = Intrinsics::new(0.0, 10.0, 1.5, 1.5);
+        assert!(matches!(
+            ego_motion_flow(&bad, &d0, &Se3::identity()),
+            Err(MotionError::InvalidIntrinsics(_))
+        ));
+    }
+
+    #[test]
+    fn depth_sampling_is_exact_on_planes_and_nearest_across_edges() {
+        // Proves sample_depth_m: inverse-depth bilinear reproduces a tilted plane
+        // exactly between pixels, takes the nearest pixel across a discontinuity, and
+        // refuses positions outside the image.
+        let k = Intrinsics::new(50.0, 50.0, 4.5, 4.5);
+        // Plane 0.2 x + z = 2 → 1/z = (1 + 0.2 (u - cx)/fx) / 2.
+        let z = |u: f64| 2.0 / (1.0 + 0.2 * (u - k.cx) / k.fx);
+        let mut d = DepthImage::filled(10, 10, 0.0);
+        for y in 0..10 {
+            for x in 0..10 {
+                *d.at_mut(x, y) = z(x as f64) as f32;
+            }
+        }
+        let s = sample_depth_m(&d, 3.3, 4.7).unwrap();
+        assert!((s - z(3.3)).abs() < 1e-6, "{s} vs {}", z(3.3));
+        for y in 0..10 {
+            for x in 5..10 {
+                *d.at_mut(x, y) = 5.0;
+            }
+        }
+        assert_eq!(sample_depth_m(&d, 4.6, 2.0), Some(5.0));
+        assert_eq!(sample_depth_m(&d, 4.4, 2.0), Some(z(4.0) as f32 as f64));
+        assert_eq!(sample_depth_m(&d, -0.6, 2.0), None);
+        assert_eq!(sample_depth_m(&d, 2.0, f64::NAN), None);
+        assert_eq!(sample_depth_m(&d, 9.4, 9.4), Some(5.0));
+    }
+}
