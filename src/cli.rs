@@ -41,6 +41,14 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Convert a data-set folder (TUM RGB-D, Sintel, Redwood/Open3D) into an RGB-D MCAP log.
     Import(ImportArgs),
+    /// Estimate rigidity, camera motion, ego-motion flow, projected scene flow and 3D
+    /// scene flow for every consecutive frame pair of an RGB-D log.
+    Process(ProcessArgs),
+    /// Score a processed log against ground truth (the paper's metrics, tables 1-3).
+    Eval(EvalArgs),
+    /// Render a synthetic dynamic RGB-D sequence with exact ground truth (flow, rigidity,
+    /// occlusion, camera motion), REFRESH-like, into a log; or a training set of pairs.
+    Synth(SynthArgs),
 }
 
 /// How to find the RGB-D stream in a log.
@@ -142,4 +150,135 @@ pub struct ImportArgs {
     /// Chunk compression.
     #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
     pub compression: OutputCompression,
+}
+
+/// The non-rigid buckets of `synth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PresetArg {
+    /// < 10 % of pixels non-rigid on average.
+    Low,
+    /// 10-40 % non-rigid.
+    Mid,
+    /// > 40 % non-rigid.
+    High,
+}
+
+/// `rigidflow synth`.
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// How much of the image moves independently (the paper's buckets).
+    #[arg(long, value_enum, default_value_t = PresetArg::Mid)]
+    pub preset: PresetArg,
+    /// Seed of every random choice; the same seed gives a byte-identical log.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Frames to render (pairs are frames - 1).
+    #[arg(long, default_value_t = 30)]
+    pub frames: usize,
+    /// Output MCAP log (required unless --training-set is given).
+    #[arg(
+        short,
+        long,
+        value_name = "OUT.mcap",
+        required_unless_present = "training_set"
+    )]
+    pub output: Option<std::path::PathBuf>,
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 320)]
+    pub width: usize,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 240)]
+    pub height: usize,
+    /// Intrinsics (default: 525/525 at 640×480, scaled to the size, principal point centred).
+    #[command(flatten)]
+    pub intrinsics: IntrinsicsArgs,
+    /// Frame rate; motion is defined per second, so lower rates give larger motion per pair.
+    #[arg(long, default_value_t = 30.0)]
+    pub fps: f64,
+    /// Simulate a Kinect/RealSense-like depth sensor (quantisation growing with depth²,
+    /// holes at edges and grazing angles) instead of exact depth.
+    #[arg(long)]
+    pub depth_noise: bool,
+    /// Fraction of pairs whose camera pose does not change (the paper trains with 0.2).
+    #[arg(long, default_value_t = 0.0, value_name = "F")]
+    pub static_camera_fraction: f64,
+    /// How depth is written.
+    #[arg(long, value_enum, default_value_t = DepthEncoding::F32M)]
+    pub depth_encoding: DepthEncoding,
+    /// Chunk compression.
+    #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
+    pub compression: OutputCompression,
+    /// Also write a contact sheet of the first pair (colour, depth, rigidity, flow) as PNG.
+    #[arg(long, value_name = "OUT.png")]
+    pub preview: Option<std::path::PathBuf>,
+    /// Instead of one sequence, write --count independent two-frame training examples as
+    /// DIR/pair_NNNNNN.mcap, generated in parallel.
+    #[arg(long, value_name = "DIR")]
+    pub training_set: Option<std::path::PathBuf>,
+    /// Number of training examples for --training-set.
+    #[arg(long, default_value_t = 100)]
+    pub count: usize,
+}
+
+/// Where the optical flow comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FlowArg {
+    /// Ground truth from the log's /gt/optical_flow and /gt/optical_flow_backward (oracle).
+    Gt,
+}
+
+/// Where the rigidity comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RigidityArg {
+    /// Ground truth from the log's /gt/rigidity (oracle).
+    Gt,
+    /// Every pixel treated as rigid, identity initialisation ("refine only" baseline).
+    None,
+}
+
+/// `rigidflow process`.
+#[derive(Debug, Args)]
+pub struct ProcessArgs {
+    /// The RGB-D log.
+    pub input: PathBuf,
+    /// Output MCAP log with the /rigidflow/* topics.
+    #[arg(short, long, value_name = "OUT.mcap")]
+    pub output: PathBuf,
+    /// Optical flow source.
+    #[arg(long, value_enum, default_value_t = FlowArg::Gt)]
+    pub flow: FlowArg,
+    /// Rigidity source.
+    #[arg(long, value_enum, default_value_t = RigidityArg::Gt)]
+    pub rigidity: RigidityArg,
+    /// Camera-motion estimator: the refinement of section 4.2, or the 3-point RANSAC baseline.
+    #[arg(long, value_enum, default_value_t = crate::pipeline::pair::PoseMethod::Refine)]
+    pub pose: crate::pipeline::pair::PoseMethod,
+    /// Seed of the RANSAC baseline (the output is deterministic for a seed).
+    #[arg(long, default_value_t = 0)]
+    pub ransac_seed: u64,
+    /// Stream selection.
+    #[command(flatten)]
+    pub stream: StreamArgs,
+    /// Intrinsics instead of the log's CameraInfo.
+    #[command(flatten)]
+    pub intrinsics: IntrinsicsArgs,
+    /// Chunk compression of the output.
+    #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
+    pub compression: OutputCompression,
+}
+
+/// `rigidflow eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A log written by `rigidflow process`.
+    pub output: PathBuf,
+    /// The log with ground truth (/gt/* and the RGB-D stream), e.g. from `rigidflow synth`.
+    #[arg(long, value_name = "GT.mcap")]
+    pub gt: PathBuf,
+    /// Print the per-pair and grouped metrics as JSON instead of tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Stream selection in the ground-truth log.
+    #[command(flatten)]
+    pub stream: StreamArgs,
 }

@@ -3,10 +3,12 @@
 //! Scenes with a Moving Camera for 3D Motion Field Estimation" (ECCV 2018).
 
 pub mod camera;
+pub mod eval;
 // The flow module is being written beside this change; only its consistency check is
 // wired until it lands.
 pub mod flow {
     //! Optical flow (DESIGN.md "flow" stage).
+    pub mod color_wheel;
     pub mod consistency;
 }
 pub mod cli;
@@ -14,3 +16,7 @@ pub mod commands;
 pub mod frame;
 pub mod import;
 pub mod log;
+pub mod motion;
+pub mod pipeline;
+pub mod refine;
+pub mod synth;

@@ -12,6 +12,9 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Some(Command::Inspect(args)) => commands::inspect::run(args),
         Some(Command::Import(args)) => commands::import::run(args),
+        Some(Command::Synth(args)) => commands::synth::run(args),
+        Some(Command::Process(args)) => commands::process::run(args),
+        Some(Command::Eval(args)) => commands::eval::run(args),
         None => commands::sample::run(),
     };
     match result {

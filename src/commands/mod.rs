@@ -2,7 +2,9 @@
 
 pub mod import;
 pub mod inspect;
+pub mod process;
 pub mod sample;
+pub mod synth;
 
 /// How a command finished when it did not fail.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -27,3 +29,4 @@ pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     bar.set_style(style);
     bar
 }
+pub mod eval;

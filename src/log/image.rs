@@ -253,6 +253,61 @@ pub fn decode_compressed_depth(msg: &CompressedImage) -> Result<DepthImage, Imag
     })
 }
 
+/// Decodes a `32FC{N}` image (flow fields: N = 2, scene flow: N = 3; values kept as
+/// they are, NaN included), either byte order.
+pub fn decode_f32<const N: usize>(img: &Image) -> Result<Plane<[f32; N]>, ImageDecodeError> {
+    let want = format!("32FC{N}");
+    if img.encoding != want.as_str() {
+        return Err(ImageDecodeError::UnsupportedEncoding {
+            kind: "float",
+            encoding: format!("{} (expected {want})", img.encoding),
+        });
+    }
+    let (w, h, step) = check_layout(img, 4 * N)?;
+    let big = img.is_bigendian != 0;
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let row = &img.data[y * step..y * step + w * 4 * N];
+        data.extend(row.chunks_exact(4 * N).map(|px| {
+            let mut v = [0f32; N];
+            for (c, out) in v.iter_mut().enumerate() {
+                let b = [px[4 * c], px[4 * c + 1], px[4 * c + 2], px[4 * c + 3]];
+                *out = if big {
+                    f32::from_be_bytes(b)
+                } else {
+                    f32::from_le_bytes(b)
+                };
+            }
+            v
+        }));
+    }
+    Ok(Plane {
+        width: w,
+        height: h,
+        data,
+    })
+}
+
+/// Decodes a `mono8` image as a byte mask.
+pub fn decode_mono8(img: &Image) -> Result<Plane<u8>, ImageDecodeError> {
+    if img.encoding != "mono8" {
+        return Err(ImageDecodeError::UnsupportedEncoding {
+            kind: "mask",
+            encoding: format!("{} (expected mono8)", img.encoding),
+        });
+    }
+    let (w, h, step) = check_layout(img, 1)?;
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        data.extend_from_slice(&img.data[y * step..y * step + w]);
+    }
+    Ok(Plane {
+        width: w,
+        height: h,
+        data,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,11 +2,13 @@
 //! bodies, image decoding, RGB-D stream discovery and colour-depth association, and
 //! deterministic writing.
 
+pub mod aux;
 pub mod image;
 pub mod reader;
 pub mod rgbd;
 pub mod ros;
 pub mod schema;
+pub mod topics;
 pub mod writer;
 
 use std::path::PathBuf;

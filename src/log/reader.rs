@@ -1,8 +1,9 @@
 //! Streaming MCAP reading, message by message, without loading the file whole.
 //!
 //! As the mcap CLI does: a file with a readable summary and chunk indexes is read through
-//! the index in log-time order; a file without a summary, with a damaged one, or without
-//! chunks is read by a linear scan. A file damaged part-way yields every message before
+//! the index, chunk by chunk in order of their first log time (each chunk's CRC checked);
+//! a file without a summary, with a damaged one, or without chunks is read by a linear
+//! scan. A file damaged part-way yields every message before
 //! the damage and then one error, so callers can finish with "data loss" (exit 3).
 
 use std::borrow::Cow;
@@ -12,10 +13,8 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
-use mcap::sans_io::{
-    IndexedReadEvent, IndexedReader, IndexedReaderOptions, LinearReaderOptions, SummaryReadEvent,
-    SummaryReader, SummaryReaderOptions,
-};
+use mcap::records::{ChunkIndex, Record};
+use mcap::sans_io::{LinearReaderOptions, SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 use mcap::{Message, Summary};
 
 use super::LogError;
@@ -125,20 +124,15 @@ impl LogReader {
         let bytes_read = Arc::new(AtomicU64::new(0));
         let inner = match (&self.summary, self.mode()) {
             (Some(summary), ReadMode::Indexed) => {
-                let options =
-                    IndexedReaderOptions::new().with_record_length_limit(self.max_record_bytes);
-                let reader = IndexedReader::new_with_options(summary, options).map_err(|e| {
-                    LogError::Damaged {
-                        path: self.path.clone(),
-                        detail: e.to_string(),
-                        messages_read: 0,
-                    }
-                })?;
+                let mut chunks = summary.chunk_indexes.clone();
+                chunks.sort_by_key(|c| (c.message_start_time, c.chunk_start_offset));
+                chunks.reverse(); // popped from the back
                 Inner::Indexed {
-                    reader: Box::new(reader),
+                    chunks,
                     file,
                     channels: summary.channels.clone(),
-                    buffer: Vec::new(),
+                    current: Vec::new().into_iter(),
+                    max_record_bytes: self.max_record_bytes,
                 }
             }
             _ => {
@@ -217,10 +211,13 @@ impl<R: Read> Read for CountingReader<R> {
 
 enum Inner {
     Indexed {
-        reader: Box<IndexedReader>,
+        /// Chunks still to read, the next one last.
+        chunks: Vec<ChunkIndex>,
         file: File,
         channels: std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
-        buffer: Vec<u8>,
+        /// Messages of the chunk being read.
+        current: std::vec::IntoIter<Message<'static>>,
+        max_record_bytes: usize,
     },
     Linear(Box<mcap::io::MessageReader<CountingReader<BufReader<File>>>>),
 }
@@ -255,54 +252,89 @@ impl MessageIter {
     }
 
     fn next_indexed(&mut self) -> Option<Result<Message<'static>, LogError>> {
-        let Inner::Indexed {
-            reader,
-            file,
-            channels,
-            buffer,
-        } = &mut self.inner
-        else {
-            return None;
-        };
         loop {
-            let event = match reader.next_event()? {
-                Ok(e) => e,
-                Err(e) => return Some(Err(self.damaged(e.to_string()))),
+            let Inner::Indexed {
+                chunks,
+                file,
+                channels,
+                current,
+                max_record_bytes,
+            } = &mut self.inner
+            else {
+                return None;
             };
-            match event {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    buffer.resize(length, 0);
-                    let res = file
-                        .seek(SeekFrom::Start(offset))
-                        .and_then(|_| file.read_exact(buffer));
-                    if let Err(e) = res {
-                        return Some(Err(self.damaged(format!(
-                            "chunk at byte {offset} ({length} bytes) cannot be read: {e}"
-                        ))));
-                    }
-                    self.bytes_read.fetch_add(length as u64, Ordering::Relaxed);
-                    if let Err(e) = reader.insert_chunk_record_data(offset, buffer) {
-                        return Some(Err(self.damaged(format!("chunk at byte {offset}: {e}"))));
+            if let Some(m) = current.next() {
+                return Some(Ok(m));
+            }
+            let index = chunks.pop()?;
+            match read_chunk(file, &index, channels, *max_record_bytes) {
+                Ok((messages, bytes)) => {
+                    self.bytes_read.fetch_add(bytes, Ordering::Relaxed);
+                    if let Inner::Indexed { current, .. } = &mut self.inner {
+                        *current = messages.into_iter();
                     }
                 }
-                IndexedReadEvent::Message { header, data } => {
-                    let Some(channel) = channels.get(&header.channel_id).cloned() else {
-                        let id = header.channel_id;
-                        return Some(Err(self.damaged(format!(
-                            "a message refers to channel {id}, which the summary does not define"
-                        ))));
-                    };
-                    return Some(Ok(Message {
-                        channel,
-                        sequence: header.sequence,
-                        log_time: header.log_time,
-                        publish_time: header.publish_time,
-                        data: Cow::Owned(data.to_vec()),
-                    }));
+                Err(detail) => {
+                    let at = index.chunk_start_offset;
+                    return Some(Err(self.damaged(format!("chunk at byte {at}: {detail}"))));
                 }
             }
         }
     }
+}
+
+/// Reads one chunk record through its index entry, checks its CRC and returns its
+/// messages in file order and the bytes read.
+fn read_chunk(
+    file: &mut File,
+    index: &ChunkIndex,
+    channels: &std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
+    max_record_bytes: usize,
+) -> Result<(Vec<Message<'static>>, u64), String> {
+    let too_big = |n: u64| n > max_record_bytes as u64;
+    if index.chunk_length < 9 || too_big(index.chunk_length) || too_big(index.uncompressed_size) {
+        return Err(format!(
+            "index declares a chunk of {} bytes ({} uncompressed), outside 9..={max_record_bytes}",
+            index.chunk_length, index.uncompressed_size
+        ));
+    }
+    let mut record = vec![0u8; index.chunk_length as usize];
+    file.seek(SeekFrom::Start(index.chunk_start_offset))
+        .and_then(|_| file.read_exact(&mut record))
+        .map_err(|e| format!("cannot read {} bytes: {e}", index.chunk_length))?;
+    if record[0] != mcap::records::op::CHUNK {
+        return Err(format!(
+            "the index points at a record of opcode {:#04x}, not a chunk",
+            record[0]
+        ));
+    }
+    let (header, data) = match mcap::parse_record(mcap::records::op::CHUNK, &record[9..]) {
+        Ok(Record::Chunk { header, data }) => (header, data),
+        Ok(_) => return Err("the index does not point at a chunk".to_string()),
+        Err(e) => return Err(e.to_string()),
+    };
+    let mut messages = Vec::new();
+    for item in mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())? {
+        match item.map_err(|e| e.to_string())? {
+            Record::Message { header, data } => {
+                let channel = channels.get(&header.channel_id).cloned().ok_or_else(|| {
+                    format!(
+                        "a message refers to channel {}, which the summary does not define",
+                        header.channel_id
+                    )
+                })?;
+                messages.push(Message {
+                    channel,
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: Cow::Owned(data.into_owned()),
+                });
+            }
+            _ => continue,
+        }
+    }
+    Ok((messages, index.chunk_length))
 }
 
 impl Iterator for MessageIter {

@@ -153,7 +153,9 @@ fn intrinsics_of(info: &ros::CameraInfo) -> Intrinsics {
     Intrinsics::new(info.k[0], info.k[4], info.k[2], info.k[5])
 }
 
-fn se3_of(t: &ros::Transform) -> Option<Se3> {
+/// The rigid transform of a ROS `Transform`; `None` unless its rotation is a unit
+/// quaternion (to 1 %, then normalised) and everything is finite.
+pub fn se3_of(t: &ros::Transform) -> Option<Se3> {
     let q = nalgebra::Quaternion::new(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z);
     let norm = q.norm();
     if !(norm.is_finite() && (norm - 1.0).abs() < 1e-2) {
@@ -382,6 +384,11 @@ fn is_image_schema(s: &str) -> bool {
     s == schema::IMAGE || s == schema::COMPRESSED_IMAGE
 }
 
+/// Topics rigidflow writes itself (ground truth, results) are never input candidates.
+fn is_rigidflow_topic(topic: &str) -> bool {
+    topic.starts_with("/gt/") || topic.starts_with("/rigidflow/")
+}
+
 fn pick<'a>(
     explicit: &Option<String>,
     realsense: &[&str],
@@ -409,7 +416,11 @@ impl LogScan {
     pub fn color_candidates(&self) -> Vec<&TopicSummary> {
         self.topics
             .iter()
-            .filter(|t| is_image_schema(&t.schema) && t.image_kind == Some(ImageKind::Color))
+            .filter(|t| {
+                is_image_schema(&t.schema)
+                    && t.image_kind == Some(ImageKind::Color)
+                    && !is_rigidflow_topic(&t.topic)
+            })
             .collect()
     }
 
@@ -417,7 +428,11 @@ impl LogScan {
     pub fn depth_candidates(&self) -> Vec<&TopicSummary> {
         self.topics
             .iter()
-            .filter(|t| is_image_schema(&t.schema) && t.image_kind == Some(ImageKind::Depth))
+            .filter(|t| {
+                is_image_schema(&t.schema)
+                    && t.image_kind == Some(ImageKind::Depth)
+                    && !is_rigidflow_topic(&t.topic)
+            })
             .collect()
     }
 

@@ -234,6 +234,8 @@ pub struct PairStats<'a> {
     pub residual_px: f32,
     /// Iterations the refinement ran.
     pub iterations: u32,
+    /// False when the refinement failed and the initial pose was kept.
+    pub refined: bool,
     /// Where the flow came from (`dis`, `gt`).
     #[serde(borrow)]
     pub flow_source: std::borrow::Cow<'a, str>,

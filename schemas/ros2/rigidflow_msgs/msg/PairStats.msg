@@ -10,6 +10,7 @@ uint32 inliers                       # points within the outlier gate at converg
 float32 rigid_ratio                  # fraction of frame-t pixels classified rigid
 float32 residual_px                  # final robust reprojection residual, pixels
 uint32 iterations                    # iterations the refinement ran
+bool refined                         # false when the refinement failed and the initial pose was kept
 
 string flow_source                   # dis | gt
 string rigidity_source               # rtn | gt | none

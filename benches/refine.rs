@@ -1,0 +1,98 @@
+//! Pose refinement speed (issue: geometry/refine, "Refinement of 10 000 points: < 2 ms on
+//! one core"). A 640×480 synthetic pair with exact flow and rigidity (rigidflow synth,
+//! preset low) gives ~10 000 sampled points; the refinement runs in a one-thread rayon
+//! pool. Run: `cargo bench --bench refine`.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use rigidflow::camera::Se3;
+use rigidflow::refine::gauss_newton::{solve_gated, Observation, SolverSettings};
+use rigidflow::refine::sampling::sample_correspondences;
+use rigidflow::refine::{refine_camera_motion, RefineConfig, RefineInput};
+use rigidflow::synth::{SynthConfig, SynthPreset, SynthSequence};
+
+fn bench(c: &mut Criterion) {
+    let cfg = SynthConfig::new(SynthPreset::Low, 4, 2).with_size(640, 480);
+    let seq = SynthSequence::new(&cfg).expect("scene");
+    let v0 = seq.render(0).expect("frame 0");
+    let v1 = seq.render(1).expect("frame 1");
+    let gt = seq.pair_ground_truth(&v0, &v1).expect("gt");
+    let (f0, f1) = (&v0.frame, &v1.frame);
+    let mut input = RefineInput::new(
+        f0.intrinsics,
+        &f0.depth_m,
+        &gt.optical_flow,
+        &gt.optical_flow_backward,
+    );
+    input.rigidity0 = Some(&gt.rigidity);
+    input.rigidity1 = Some(&gt.rigidity_backward);
+    input.depth1_m = Some(&f1.depth_m);
+    let refine = RefineConfig::default();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    let r = pool
+        .install(|| refine_camera_motion(&refine, &input, &Se3::identity()))
+        .expect("refine");
+    eprintln!(
+        "640×480 pair: {} points used, {} inliers, {} iterations, residual {:.2e} px",
+        r.points_used, r.inliers, r.iterations, r.residual_px
+    );
+    c.bench_function("refine_camera_motion 640x480 (one core)", |b| {
+        b.iter(|| pool.install(|| refine_camera_motion(&refine, &input, &Se3::identity())))
+    });
+    // The solver alone on 10 000 sampled points (what "refinement of 10 000 points"
+    // measures): Huber Gauss-Newton with the outlier gate, from identity, with the
+    // correspondences' flow perturbed so it has real work to do.
+    let samples = sample_correspondences(&refine, &input, false);
+    let obs: Vec<Observation> = samples
+        .correspondences
+        .iter()
+        .take(10_000)
+        .enumerate()
+        .map(|(i, c)| Observation {
+            p0: c.p0,
+            u1: [
+                c.u1.x + 0.3 * ((i as f64) * 0.37).sin(),
+                c.u1.y + 0.3 * ((i as f64) * 0.91).cos(),
+            ],
+        })
+        .collect();
+    assert_eq!(obs.len(), 10_000, "the pair must give 10 000 points");
+    let settings = SolverSettings {
+        huber_k_px: refine.huber_k_px,
+        max_iterations: refine.max_iterations,
+        relative_decrease: refine.relative_decrease,
+    };
+    let k = f0.intrinsics;
+    let sol = pool
+        .install(|| {
+            solve_gated(
+                &k,
+                &obs,
+                &Se3::identity(),
+                &settings,
+                refine.outlier_gate_px,
+                refine.min_points,
+            )
+        })
+        .expect("solve");
+    eprintln!("10 000 points: {} iterations", sol.iterations);
+    c.bench_function("gauss-newton 10000 points (one core)", |b| {
+        b.iter(|| {
+            pool.install(|| {
+                solve_gated(
+                    &k,
+                    &obs,
+                    &Se3::identity(),
+                    &settings,
+                    refine.outlier_gate_px,
+                    refine.min_points,
+                )
+            })
+        })
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

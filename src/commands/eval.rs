@@ -1,0 +1,328 @@
+//! `rigidflow eval OUT.mcap --gt GT.mcap`: the paper's metrics (section 6.1, tables 1-3)
+//! per pair and grouped by the non-rigid buckets (< 10 %, 10-40 %, > 40 %): optical-flow
+//! EPE, ego-motion flow (EF) EPE, projected scene flow (PSF) EPE, RPE(t) in metres and
+//! RPE(r) in degrees, rigidity mean IoU, and failures (pairs without a refined pose).
+//!
+//! It reads what `process` wrote (`/rigidflow/*`) and the ground truth (`/gt/*` and the
+//! RGB-D stream's depth and intrinsics), matched by frame t's stamp. The ground-truth
+//! motion fields are computed from the true depth and the true C1 (equations 4-5).
+
+use anyhow::Context;
+use serde::Serialize;
+
+use super::Outcome;
+use crate::cli::EvalArgs;
+use crate::eval::{end_point_error, relative_pose_error, rigidity_score};
+use crate::frame::{FlowField, Mask, RgbdFrame};
+use crate::log::aux::{AuxMessage, AuxReader};
+use crate::log::rgbd::{scan, RgbdReader};
+use crate::log::{topics, LogReader};
+use crate::motion;
+
+/// The metrics of one pair.
+#[derive(Clone, Debug, Serialize)]
+pub struct PairReport {
+    /// Pair index (0-based, in the ground truth's frame order).
+    pub pair: usize,
+    /// Frame t's stamp.
+    pub stamp_ns: u64,
+    /// Non-rigid fraction of frame t's pixels in the ground truth.
+    pub non_rigid: f64,
+    /// The paper's bucket of `non_rigid`.
+    pub bucket: &'static str,
+    /// False when the output has no refined pose for the pair (a failure).
+    pub refined: bool,
+    /// Optical-flow EPE, pixels.
+    pub flow_epe_px: Option<f64>,
+    /// Ego-motion flow EPE, pixels (table 1 EF).
+    pub ef_epe_px: Option<f64>,
+    /// Projected scene flow EPE, pixels (table 1 PSF).
+    pub psf_epe_px: Option<f64>,
+    /// RPE translation, metres (table 2).
+    pub rpe_t_m: f64,
+    /// RPE rotation, degrees (table 2).
+    pub rpe_r_deg: f64,
+    /// Mean IoU of rigid and non-rigid (table 3).
+    pub rigidity_mean_iou: Option<f64>,
+}
+
+/// Means over a group of pairs.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct GroupReport {
+    /// Group name.
+    pub group: String,
+    /// Pairs in the group.
+    pub pairs: usize,
+    /// Pairs without a refined pose (or missing from the output).
+    pub failures: usize,
+    /// Mean non-rigid fraction.
+    pub non_rigid: Option<f64>,
+    /// Mean optical-flow EPE.
+    pub flow_epe_px: Option<f64>,
+    /// Mean EF EPE.
+    pub ef_epe_px: Option<f64>,
+    /// Mean PSF EPE.
+    pub psf_epe_px: Option<f64>,
+    /// Mean RPE(t), metres.
+    pub rpe_t_m: Option<f64>,
+    /// Worst RPE(t), metres.
+    pub rpe_t_max_m: Option<f64>,
+    /// Mean RPE(r), degrees.
+    pub rpe_r_deg: Option<f64>,
+    /// Mean rigidity IoU.
+    pub rigidity_mean_iou: Option<f64>,
+}
+
+/// The whole report.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// Per pair.
+    pub pairs: Vec<PairReport>,
+    /// Grouped by bucket, then all.
+    pub groups: Vec<GroupReport>,
+    /// Ground-truth pairs that the output does not have.
+    pub missing_pairs: usize,
+}
+
+const BUCKETS: [&str; 3] = ["NR < 10%", "NR 10-40%", "NR > 40%"];
+
+fn bucket(non_rigid: f64) -> &'static str {
+    if non_rigid < 0.10 {
+        BUCKETS[0]
+    } else if non_rigid <= 0.40 {
+        BUCKETS[1]
+    } else {
+        BUCKETS[2]
+    }
+}
+
+fn mean(v: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let vals: Vec<f64> = v.flatten().filter(|x| x.is_finite()).collect();
+    (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64)
+}
+
+fn group(name: &str, pairs: &[&PairReport], missing: usize) -> GroupReport {
+    GroupReport {
+        group: name.to_string(),
+        pairs: pairs.len() + missing,
+        failures: pairs.iter().filter(|p| !p.refined).count() + missing,
+        non_rigid: mean(pairs.iter().map(|p| Some(p.non_rigid))),
+        flow_epe_px: mean(pairs.iter().map(|p| p.flow_epe_px)),
+        ef_epe_px: mean(pairs.iter().map(|p| p.ef_epe_px)),
+        psf_epe_px: mean(pairs.iter().map(|p| p.psf_epe_px)),
+        rpe_t_m: mean(pairs.iter().map(|p| Some(p.rpe_t_m))),
+        rpe_t_max_m: pairs
+            .iter()
+            .map(|p| p.rpe_t_m)
+            .fold(None, |a: Option<f64>, b| Some(a.map_or(b, |a| a.max(b)))),
+        rpe_r_deg: mean(pairs.iter().map(|p| Some(p.rpe_r_deg))),
+        rigidity_mean_iou: mean(pairs.iter().map(|p| p.rigidity_mean_iou)),
+    }
+}
+
+fn flow(m: Option<AuxMessage>, what: &str) -> anyhow::Result<FlowField> {
+    match m {
+        Some(AuxMessage::Flow(f)) => Ok(f),
+        _ => anyhow::bail!("{what} is missing or not a 32FC2 image"),
+    }
+}
+
+fn mask(m: Option<AuxMessage>, what: &str) -> anyhow::Result<Mask> {
+    match m {
+        Some(AuxMessage::Mask(f)) => Ok(f),
+        _ => anyhow::bail!("{what} is missing or not a mono8 image"),
+    }
+}
+
+fn pose(m: Option<AuxMessage>, what: &str) -> anyhow::Result<crate::camera::Se3> {
+    match m {
+        Some(AuxMessage::Transform(t)) => Ok(t),
+        _ => anyhow::bail!("{what} is missing or not a TransformStamped"),
+    }
+}
+
+/// Computes the report.
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
+    let gt_reader = LogReader::open(&args.gt)?;
+    let gt_scan = scan(&gt_reader, |_| {})?;
+    if let Some(e) = gt_scan.damage {
+        return Err(e).context("the ground-truth log is damaged");
+    }
+    for t in [
+        topics::GT_OPTICAL_FLOW,
+        topics::GT_RIGIDITY,
+        topics::GT_CAMERA_MOTION,
+    ] {
+        anyhow::ensure!(
+            gt_scan.topics.iter().any(|x| x.topic == t),
+            "{}: no ground truth on {t}; logs made by `rigidflow synth` have it",
+            args.gt.display()
+        );
+    }
+    let streams = gt_scan.rgbd_streams(&args.gt, &args.stream.options(None))?;
+    let mut gt = AuxReader::new(
+        &gt_reader,
+        &[
+            topics::GT_OPTICAL_FLOW,
+            topics::GT_RIGIDITY,
+            topics::GT_CAMERA_MOTION,
+        ],
+    )?;
+    let out_reader = LogReader::open(&args.output)?;
+    let out_topics = [
+        topics::OPTICAL_FLOW,
+        topics::EGO_FLOW,
+        topics::PROJECTED_SCENE_FLOW,
+        topics::RIGIDITY,
+        topics::CAMERA_MOTION,
+        topics::STATS,
+    ];
+    let mut out = AuxReader::new(&out_reader, &out_topics)?;
+    let mut pairs = Vec::new();
+    let mut missing = 0usize;
+    let mut missing_buckets = [0usize; 3];
+    let mut prev: Option<RgbdFrame> = None;
+    for frame in RgbdReader::new(&gt_reader, &streams)? {
+        let frame = frame?;
+        if let Some(f0) = prev.take() {
+            let s = f0.stamp_ns;
+            let gt_flow = flow(gt.take(topics::GT_OPTICAL_FLOW, s)?, "/gt/optical_flow")?;
+            let gt_rigid = mask(gt.take(topics::GT_RIGIDITY, s)?, "/gt/rigidity")?;
+            let gt_c1 = pose(gt.take(topics::GT_CAMERA_MOTION, s)?, "/gt/camera_motion")?;
+            let non_rigid = gt_rigid.data.iter().filter(|&&v| v < 128).count() as f64
+                / gt_rigid.len().max(1) as f64;
+            let Some(est_c1) = out.take(topics::CAMERA_MOTION, s)? else {
+                missing += 1;
+                missing_buckets[BUCKETS
+                    .iter()
+                    .position(|b| *b == bucket(non_rigid))
+                    .unwrap_or(0)] += 1;
+                prev = Some(frame);
+                continue;
+            };
+            let est_c1 = pose(Some(est_c1), "/rigidflow/camera_motion")?;
+            let ctx = |t: &str| format!("{t} at stamp {s}");
+            let est_flow = flow(
+                out.take(topics::OPTICAL_FLOW, s)?,
+                &ctx(topics::OPTICAL_FLOW),
+            )?;
+            let est_ef = flow(out.take(topics::EGO_FLOW, s)?, &ctx(topics::EGO_FLOW))?;
+            let est_psf = flow(
+                out.take(topics::PROJECTED_SCENE_FLOW, s)?,
+                &ctx(topics::PROJECTED_SCENE_FLOW),
+            )?;
+            let est_rigid = mask(out.take(topics::RIGIDITY, s)?, &ctx(topics::RIGIDITY))?;
+            let refined = matches!(
+                out.take(topics::STATS, s)?,
+                Some(AuxMessage::Stats { refined: true, .. })
+            );
+            let gt_ef = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &gt_c1)?;
+            let gt_psf = motion::projected_scene_flow(&gt_flow, &gt_ef)?;
+            let rpe = relative_pose_error(&est_c1, &gt_c1);
+            pairs.push(PairReport {
+                pair: pairs.len() + missing,
+                stamp_ns: s,
+                non_rigid,
+                bucket: bucket(non_rigid),
+                refined,
+                flow_epe_px: end_point_error(&est_flow, &gt_flow, None)?.mean_px,
+                ef_epe_px: end_point_error(&est_ef, &gt_ef, None)?.mean_px,
+                psf_epe_px: end_point_error(&est_psf, &gt_psf, None)?.mean_px,
+                rpe_t_m: rpe.translation_m,
+                rpe_r_deg: rpe.rotation_deg,
+                rigidity_mean_iou: rigidity_score(&est_rigid, &gt_rigid, None)?.mean_iou,
+            });
+            gt.forget_before(s);
+            out.forget_before(s);
+        }
+        prev = Some(frame);
+    }
+    let mut groups = Vec::new();
+    for (i, b) in BUCKETS.iter().enumerate() {
+        let members: Vec<&PairReport> = pairs.iter().filter(|p| p.bucket == *b).collect();
+        if !members.is_empty() || missing_buckets[i] > 0 {
+            groups.push(group(b, &members, missing_buckets[i]));
+        }
+    }
+    groups.push(group("all", &pairs.iter().collect::<Vec<_>>(), missing));
+    Ok(EvalReport {
+        pairs,
+        groups,
+        missing_pairs: missing,
+    })
+}
+
+fn f(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".to_string(), |x| format!("{x:.digits$}"))
+}
+
+fn e(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_string(), |x| format!("{x:.3e}"))
+}
+
+/// Runs `eval`.
+pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
+    let report = evaluate(args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(Outcome::Complete);
+    }
+    println!(
+        "{:>5}  {:>7}  {:>9}  {:>8}  {:>8}  {:>8}  {:>10}  {:>9}  {:>7}  refined",
+        "pair", "NR %", "bucket", "flow", "EF", "PSF", "RPE(t) m", "RPE(r) °", "IoU"
+    );
+    for p in &report.pairs {
+        println!(
+            "{:>5}  {:>7.2}  {:>9}  {:>8}  {:>8}  {:>8}  {:>10.3e}  {:>9.3e}  {:>7}  {}",
+            p.pair,
+            p.non_rigid * 100.0,
+            p.bucket,
+            f(p.flow_epe_px, 4),
+            f(p.ef_epe_px, 4),
+            f(p.psf_epe_px, 4),
+            p.rpe_t_m,
+            p.rpe_r_deg,
+            f(p.rigidity_mean_iou, 3),
+            if p.refined { "yes" } else { "no" }
+        );
+    }
+    println!();
+    println!(
+        "{:>10}  {:>5}  {:>8}  {:>7}  {:>8}  {:>8}  {:>8}  {:>10}  {:>10}  {:>9}  {:>7}",
+        "group",
+        "pairs",
+        "failures",
+        "NR %",
+        "flow EPE",
+        "EF EPE",
+        "PSF EPE",
+        "RPE(t) m",
+        "max RPE(t)",
+        "RPE(r) °",
+        "IoU"
+    );
+    for g in &report.groups {
+        println!(
+            "{:>10}  {:>5}  {:>8}  {:>7}  {:>8}  {:>8}  {:>8}  {:>10}  {:>10}  {:>9}  {:>7}",
+            g.group,
+            g.pairs,
+            g.failures,
+            f(g.non_rigid.map(|x| x * 100.0), 2),
+            f(g.flow_epe_px, 4),
+            f(g.ef_epe_px, 4),
+            f(g.psf_epe_px, 4),
+            e(g.rpe_t_m),
+            e(g.rpe_t_max_m),
+            e(g.rpe_r_deg),
+            f(g.rigidity_mean_iou, 3)
+        );
+    }
+    if report.missing_pairs > 0 {
+        eprintln!(
+            "rigidflow: {} ground-truth pairs are missing from {}",
+            report.missing_pairs,
+            args.output.display()
+        );
+    }
+    Ok(Outcome::Complete)
+}

@@ -1,0 +1,191 @@
+//! `rigidflow process` and `eval` end to end on synthetic logs with exact ground truth:
+//! the oracle modes recover the camera motion, the baselines behave as the paper says,
+//! and the output is read by Foxglove's Python reader.
+
+mod common;
+use common::*;
+use std::path::Path;
+
+fn synth(out: &Path, preset: &str, seed: &str) {
+    let run = rigidflow(&[
+        "synth",
+        "--preset",
+        preset,
+        "--seed",
+        seed,
+        "--frames",
+        "5",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+}
+
+fn process(input: &Path, out: &Path, extra: &[&str]) {
+    let args = [
+        "process",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    let run = rigidflow(&[&args[..], extra].concat());
+    assert_eq!(run.code, 0, "{}", run.stderr);
+}
+
+fn eval(out: &Path, gt: &Path) -> serde_json::Value {
+    let run = rigidflow(&[
+        "eval",
+        out.to_str().unwrap(),
+        "--gt",
+        gt.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    serde_json::from_str(&run.stdout).expect("eval --json")
+}
+
+fn all(report: &serde_json::Value) -> &serde_json::Value {
+    report["groups"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|g| g["group"] == "all")
+        .unwrap()
+}
+
+/// Oracle flow and rigidity: C1 within 1 mm and 0.01° of the truth on every pair, and
+/// the ego-motion flow matches the ground truth to < 0.05 px (the refine check's bounds),
+/// in every non-rigid bucket.
+#[test]
+fn oracle_mode_recovers_the_camera_motion() {
+    let dir = tempfile::tempdir().unwrap();
+    for preset in ["low", "mid", "high"] {
+        let gt = dir.path().join(format!("{preset}.mcap"));
+        let out = dir.path().join(format!("{preset}-out.mcap"));
+        synth(&gt, preset, "21");
+        process(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
+        let r = eval(&out, &gt);
+        let a = all(&r);
+        assert_eq!(a["pairs"], 4);
+        assert_eq!(a["failures"], 0, "{preset}");
+        assert!(a["rpe_t_max_m"].as_f64().unwrap() < 1e-3, "{preset}: {a}");
+        for p in r["pairs"].as_array().unwrap() {
+            assert!(p["rpe_r_deg"].as_f64().unwrap() < 0.01, "{preset}: {p}");
+            assert!(p["ef_epe_px"].as_f64().unwrap() < 0.05, "{preset}: {p}");
+            assert!(
+                p["flow_epe_px"].as_f64().unwrap() < 1e-6,
+                "oracle flow is the truth"
+            );
+            assert!(p["rigidity_mean_iou"].as_f64().unwrap() > 0.999);
+        }
+    }
+}
+
+/// "Refine only" (no rigidity) is clearly worse than oracle rigidity on a scene where
+/// more than 40 % of the pixels move, as the paper's table 2 shows; RANSAC runs and is
+/// deterministic for a seed.
+#[test]
+fn baselines_behave_as_in_the_paper() {
+    let dir = tempfile::tempdir().unwrap();
+    let gt = dir.path().join("high.mcap");
+    synth(&gt, "high", "8");
+    let (oracle, refine_only) = (dir.path().join("o.mcap"), dir.path().join("r.mcap"));
+    process(&gt, &oracle, &["--rigidity", "gt"]);
+    process(&gt, &refine_only, &["--rigidity", "none"]);
+    let (o, r) = (eval(&oracle, &gt), eval(&refine_only, &gt));
+    let (ot, rt) = (
+        all(&o)["rpe_t_m"].as_f64().unwrap(),
+        all(&r)["rpe_t_m"].as_f64().unwrap(),
+    );
+    assert!(
+        rt > 10.0 * ot.max(1e-5),
+        "refine-only {rt} m vs oracle {ot} m"
+    );
+    assert!(
+        all(&r)["rigidity_mean_iou"].as_f64().unwrap() < 0.8,
+        "refine-only marks everything rigid"
+    );
+
+    let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+    process(&gt, &a, &["--pose", "ransac", "--rigidity", "none"]);
+    process(&gt, &b, &["--pose", "ransac", "--rigidity", "none"]);
+    assert!(
+        std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(),
+        "RANSAC output is deterministic"
+    );
+    assert!(all(&eval(&a, &gt))["rpe_t_m"].as_f64().unwrap().is_finite());
+}
+
+/// The output holds every /rigidflow/* topic of DESIGN.md, one message per pair, stamped
+/// with frame t's stamp, decodable by Foxglove's Python reader (PairStats included).
+#[test]
+fn output_topics_are_read_by_the_python_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let gt = dir.path().join("m.mcap");
+    let out = dir.path().join("out.mcap");
+    synth(&gt, "mid", "2");
+    process(&gt, &out, &[]);
+    let py = dir.path().join("py");
+    let summary = read_with_python(&out, &py);
+    let expected = [
+        ("/rigidflow/rigidity", "mono8"),
+        ("/rigidflow/optical_flow", "32FC2"),
+        ("/rigidflow/ego_flow", "32FC2"),
+        ("/rigidflow/projected_scene_flow", "32FC2"),
+        ("/rigidflow/scene_flow", "32FC3"),
+    ];
+    let gt_summary = read_with_python(&gt, &dir.path().join("pygt"));
+    let color_stamps: Vec<&serde_json::Value> = py_messages(&gt_summary, "/camera/color/image_raw")
+        .iter()
+        .map(|m| &m["fields"]["header"]["stamp"])
+        .collect();
+    for (topic, enc) in expected {
+        let msgs = py_messages(&summary, topic);
+        assert_eq!(msgs.len(), 4, "{topic}");
+        for (i, m) in msgs.iter().enumerate() {
+            assert_eq!(m["fields"]["encoding"], enc);
+            assert_eq!(
+                &m["fields"]["header"]["stamp"], color_stamps[i],
+                "{topic} pair {i} has frame t's stamp"
+            );
+        }
+    }
+    assert_eq!(py_messages(&summary, "/rigidflow/camera_motion").len(), 4);
+    let stats = py_messages(&summary, "/rigidflow/stats");
+    assert_eq!(stats.len(), 4);
+    assert_eq!(
+        summary["topics"]["/rigidflow/stats"]["schema"],
+        "rigidflow_msgs/msg/PairStats"
+    );
+    assert_eq!(stats[3]["fields"]["pair_index"], 3);
+    assert!(stats[0]["fields"]["inliers"].as_u64().unwrap() > 100);
+    assert_eq!(stats[0]["fields"]["refined"], true);
+}
+
+/// A log without ground truth in an oracle mode is a clear error naming the topic; no
+/// output file is left behind.
+#[test]
+fn oracle_mode_without_ground_truth_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.mcap");
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/tum_fr1_160x120.mcap");
+    let run = rigidflow(&[
+        "process",
+        sample.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--flow",
+        "gt",
+    ]);
+    assert_eq!(run.code, 1);
+    assert!(
+        run.stderr.contains("no ground truth on /gt/optical_flow"),
+        "{}",
+        run.stderr
+    );
+    assert!(!out.exists());
+}
