@@ -44,6 +44,9 @@ pub enum Command {
     /// Estimate rigidity, camera motion, ego-motion flow, projected scene flow and 3D
     /// scene flow for every consecutive frame pair of an RGB-D log.
     Process(ProcessArgs),
+    /// Dense optical flow between two images (DIS with variational refinement), as
+    /// Middlebury .flo, with an optional colour-coded PNG and a timing mode.
+    Flow(FlowArgs),
     /// Score a processed log against ground truth (the paper's metrics, tables 1-3).
     Eval(EvalArgs),
     /// Render a synthetic dynamic RGB-D sequence with exact ground truth (flow, rigidity,
@@ -223,8 +226,114 @@ pub struct SynthArgs {
 /// Where the optical flow comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum FlowArg {
+    /// DIS (Kroeger et al. 2016) with variational refinement, forward and backward.
+    Dis,
     /// Ground truth from the log's /gt/optical_flow and /gt/optical_flow_backward (oracle).
     Gt,
+}
+
+/// OpenCV's DIS presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DisPresetArg {
+    /// Quarter resolution, 12 iterations, no variational refinement.
+    Ultrafast,
+    /// Quarter resolution, 16 iterations, 5 variational iterations.
+    Fast,
+    /// Half resolution, stride 3, 25 iterations, 5 variational iterations.
+    Medium,
+}
+
+/// DIS settings: a preset, and any parameter overridden on top of it.
+#[derive(Debug, Args, Clone)]
+pub struct DisArgs {
+    /// DIS preset (OpenCV's values).
+    #[arg(long, value_enum, default_value_t = DisPresetArg::Medium)]
+    pub preset: DisPresetArg,
+    /// Patch side, pixels.
+    #[arg(long)]
+    pub patch_size: Option<usize>,
+    /// Distance between patches, pixels.
+    #[arg(long)]
+    pub patch_stride: Option<usize>,
+    /// Finest pyramid scale (0 = full resolution).
+    #[arg(long)]
+    pub finest_scale: Option<usize>,
+    /// Gradient-descent iterations per patch.
+    #[arg(long)]
+    pub gd_iterations: Option<usize>,
+    /// Variational refinement fixed-point iterations (0 = off).
+    #[arg(long)]
+    pub variational_iterations: Option<usize>,
+    /// Variational smoothness weight alpha.
+    #[arg(long)]
+    pub variational_alpha: Option<f32>,
+    /// Variational colour-constancy weight delta.
+    #[arg(long)]
+    pub variational_delta: Option<f32>,
+    /// Variational gradient-constancy weight gamma.
+    #[arg(long)]
+    pub variational_gamma: Option<f32>,
+}
+
+impl DisArgs {
+    /// The DIS parameters these flags ask for.
+    pub fn params(&self) -> crate::flow::DisParams {
+        use crate::flow::DisPreset;
+        let mut p = crate::flow::DisParams::preset(match self.preset {
+            DisPresetArg::Ultrafast => DisPreset::Ultrafast,
+            DisPresetArg::Fast => DisPreset::Fast,
+            DisPresetArg::Medium => DisPreset::Medium,
+        });
+        if let Some(v) = self.patch_size {
+            p.patch_size = v;
+        }
+        if let Some(v) = self.patch_stride {
+            p.patch_stride = v;
+        }
+        if let Some(v) = self.finest_scale {
+            p.finest_scale = v;
+        }
+        if let Some(v) = self.gd_iterations {
+            p.gradient_descent_iterations = v;
+        }
+        if let Some(v) = self.variational_iterations {
+            p.variational.fixed_point_iterations = v;
+        }
+        if let Some(v) = self.variational_alpha {
+            p.variational.alpha = v;
+        }
+        if let Some(v) = self.variational_delta {
+            p.variational.delta = v;
+        }
+        if let Some(v) = self.variational_gamma {
+            p.variational.gamma = v;
+        }
+        p
+    }
+}
+
+/// `rigidflow flow`.
+#[derive(Debug, Args)]
+pub struct FlowArgs {
+    /// First image (PNG or JPEG).
+    pub image0: PathBuf,
+    /// Second image, same size.
+    pub image1: PathBuf,
+    /// Forward flow of IMAGE0, Middlebury .flo.
+    #[arg(short, long, value_name = "OUT.flo")]
+    pub output: PathBuf,
+    /// Also write the backward flow (IMAGE1 → IMAGE0).
+    #[arg(long, value_name = "OUT_BWD.flo")]
+    pub backward: Option<PathBuf>,
+    /// Also write the forward flow as a Middlebury colour-wheel PNG.
+    #[arg(long, value_name = "OUT.png")]
+    pub png: Option<PathBuf>,
+    /// Run the computation N times after loading and print `median_ms=<ms>` (no I/O timed).
+    #[arg(long, value_name = "N")]
+    pub bench: Option<usize>,
+    /// DIS settings.
+    #[command(flatten)]
+    pub dis: DisArgs,
 }
 
 /// Where the rigidity comes from.
@@ -245,10 +354,13 @@ pub struct ProcessArgs {
     #[arg(short, long, value_name = "OUT.mcap")]
     pub output: PathBuf,
     /// Optical flow source.
-    #[arg(long, value_enum, default_value_t = FlowArg::Gt)]
+    #[arg(long, value_enum, default_value_t = FlowArg::Dis)]
     pub flow: FlowArg,
+    /// DIS settings (with --flow dis).
+    #[command(flatten)]
+    pub dis: DisArgs,
     /// Rigidity source.
-    #[arg(long, value_enum, default_value_t = RigidityArg::Gt)]
+    #[arg(long, value_enum, default_value_t = RigidityArg::None)]
     pub rigidity: RigidityArg,
     /// Camera-motion estimator: the refinement of section 4.2, or the 3-point RANSAC baseline.
     #[arg(long, value_enum, default_value_t = crate::pipeline::pair::PoseMethod::Refine)]

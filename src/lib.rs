@@ -3,16 +3,10 @@
 //! Scenes with a Moving Camera for 3D Motion Field Estimation" (ECCV 2018).
 
 pub mod camera;
-pub mod eval;
-// The flow module is being written beside this change; only its consistency check is
-// wired until it lands.
-pub mod flow {
-    //! Optical flow (DESIGN.md "flow" stage).
-    pub mod color_wheel;
-    pub mod consistency;
-}
 pub mod cli;
 pub mod commands;
+pub mod eval;
+pub mod flow;
 pub mod frame;
 pub mod import;
 pub mod log;

@@ -15,6 +15,7 @@ fn main() -> ExitCode {
         Some(Command::Synth(args)) => commands::synth::run(args),
         Some(Command::Process(args)) => commands::process::run(args),
         Some(Command::Eval(args)) => commands::eval::run(args),
+        Some(Command::Flow(args)) => commands::flow::run(args),
         None => commands::sample::run(),
     };
     match result {

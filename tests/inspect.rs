@@ -30,13 +30,30 @@ fn inspect_counts_the_topics_of_a_real_rosbag2_file() {
     );
 }
 
-/// `rigidflow` with no arguments does its job on the built-in sample.
+/// `rigidflow` with no arguments does the main job on the built-in sample: all four
+/// pairs processed, each with a refined camera motion of plausible size for a hand-held
+/// Kinect at 15 Hz (TUM fr1 moves fast: between 0.5 and 5 cm, 1 and 6 degrees).
 #[test]
 fn no_arguments_runs_on_the_built_in_sample() {
     let run = rigidflow(&[]);
     assert_eq!(run.code, 0, "{}", run.stderr);
-    assert!(run.stdout.contains("built-in sample"), "{}", run.stdout);
-    assert!(run.stdout.contains("pairs        5"), "{}", run.stdout);
+    assert!(run.stderr.contains("built-in sample"), "{}", run.stderr);
+    assert!(run.stdout.contains(": 4 pairs"), "{}", run.stdout);
+    let rows: Vec<Vec<f64>> = run
+        .stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("pair"))
+        .skip(1)
+        .take_while(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "{}", run.stdout);
+    for r in rows {
+        let (cm, deg, inliers) = (r[2], r[3], r[5]);
+        assert!((0.5..5.0).contains(&cm), "translation {cm} cm");
+        assert!((1.0..6.0).contains(&deg), "rotation {deg}°");
+        assert!(inliers > 300.0, "{inliers} inliers");
+    }
 }
 
 /// Naming a topic that is not there is a clear error, not a guess.

@@ -85,7 +85,7 @@ fn oracle_mode_recovers_the_camera_motion() {
     }
 }
 
-/// "Refine only" (no rigidity) is clearly worse than oracle rigidity on a scene where
+/// With exact flow, "refine only" (no rigidity) is clearly worse than oracle rigidity on a scene where
 /// more than 40 % of the pixels move, as the paper's table 2 shows; RANSAC runs and is
 /// deterministic for a seed.
 #[test]
@@ -94,8 +94,8 @@ fn baselines_behave_as_in_the_paper() {
     let gt = dir.path().join("high.mcap");
     synth(&gt, "high", "8");
     let (oracle, refine_only) = (dir.path().join("o.mcap"), dir.path().join("r.mcap"));
-    process(&gt, &oracle, &["--rigidity", "gt"]);
-    process(&gt, &refine_only, &["--rigidity", "none"]);
+    process(&gt, &oracle, &["--flow", "gt", "--rigidity", "gt"]);
+    process(&gt, &refine_only, &["--flow", "gt", "--rigidity", "none"]);
     let (o, r) = (eval(&oracle, &gt), eval(&refine_only, &gt));
     let (ot, rt) = (
         all(&o)["rpe_t_m"].as_f64().unwrap(),
@@ -111,8 +111,16 @@ fn baselines_behave_as_in_the_paper() {
     );
 
     let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
-    process(&gt, &a, &["--pose", "ransac", "--rigidity", "none"]);
-    process(&gt, &b, &["--pose", "ransac", "--rigidity", "none"]);
+    process(
+        &gt,
+        &a,
+        &["--flow", "gt", "--pose", "ransac", "--rigidity", "none"],
+    );
+    process(
+        &gt,
+        &b,
+        &["--flow", "gt", "--pose", "ransac", "--rigidity", "none"],
+    );
     assert!(
         std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(),
         "RANSAC output is deterministic"
@@ -188,4 +196,50 @@ fn oracle_mode_without_ground_truth_is_a_clear_error() {
         run.stderr
     );
     assert!(!out.exists());
+}
+
+/// Real data: on the static Redwood scene, DIS flow + refinement recovers the camera
+/// motion that trajectory.log gives (camera-to-world poses, imported to /tf), every pair.
+#[test]
+fn redwood_camera_motion_matches_the_trajectory() {
+    use rigidflow::log::aux::{AuxMessage, AuxReader};
+    use rigidflow::log::{rgbd::scan, topics, LogReader};
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("rw.mcap");
+    let out = dir.path().join("rw-out.mcap");
+    let rw = shared_data("redwood-static");
+    let run = rigidflow(&[
+        "import",
+        "redwood",
+        rw.to_str().unwrap(),
+        "-o",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    process(&log, &out, &["--flow", "dis", "--rigidity", "none"]);
+    let reader = LogReader::open(&log).unwrap();
+    let poses = scan(&reader, |_| {}).unwrap().transforms;
+    assert_eq!(poses.len(), 5);
+    let out_reader = LogReader::open(&out).unwrap();
+    let mut aux = AuxReader::new(&out_reader, &[topics::CAMERA_MOTION]).unwrap();
+    for w in poses.windows(2) {
+        let truth = w[1].parent_from_child.inverse() * w[0].parent_from_child;
+        let Some(AuxMessage::Transform(est)) =
+            aux.take(topics::CAMERA_MOTION, w[0].stamp_ns).unwrap()
+        else {
+            panic!("no camera motion at {}", w[0].stamp_ns)
+        };
+        let err = truth.inverse() * est;
+        let (t_mm, r_deg) = (
+            err.translation.vector.norm() * 1e3,
+            err.rotation.angle().to_degrees(),
+        );
+        eprintln!(
+            "pair at {}: true motion {:.1} mm {:.3}°, error {t_mm:.2} mm {r_deg:.4}°",
+            w[0].stamp_ns,
+            truth.translation.vector.norm() * 1e3,
+            truth.rotation.angle().to_degrees()
+        );
+        assert!(t_mm < 5.0 && r_deg < 0.2, "error {t_mm} mm {r_deg}°");
+    }
 }

@@ -1,5 +1,7 @@
 //! One module per command; each returns what happened so `main` can choose the exit code.
 
+pub mod eval;
+pub mod flow;
 pub mod import;
 pub mod inspect;
 pub mod process;
@@ -29,4 +31,3 @@ pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     bar.set_style(style);
     bar
 }
-pub mod eval;

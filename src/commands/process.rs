@@ -50,7 +50,12 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         ..PoseConfig::default()
     };
     pose.ransac.seed = args.ransac_seed;
-    let flow_source = "gt";
+    let flow_source = match args.flow {
+        FlowArg::Dis => "dis",
+        FlowArg::Gt => "gt",
+    };
+    let dis =
+        crate::flow::DisOpticalFlow::with_params(args.dis.params()).context("DIS parameters")?;
     let rigidity_source = match args.rigidity {
         RigidityArg::Gt => "gt",
         RigidityArg::None => "none",
@@ -82,6 +87,10 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             if let Some(f0) = prev.take() {
                 let t0 = Instant::now();
                 let (fwd, bwd) = match args.flow {
+                    FlowArg::Dis => crate::flow::forward_backward(&dis, &f0.color, &frame.color)
+                        .with_context(|| {
+                            format!("optical flow of the pair at stamp {}", f0.stamp_ns)
+                        })?,
                     FlowArg::Gt => (
                         take_flow(&mut aux, topics::GT_OPTICAL_FLOW, &f0)?,
                         take_flow(&mut aux, topics::GT_OPTICAL_FLOW_BACKWARD, &f0)?,

@@ -1,22 +1,34 @@
 //! `rigidflow` with no command: the main job on the built-in sample, a five-frame TUM
 //! RGB-D excerpt at 160×120 written by Foxglove's Python MCAP writer
 //! (`samples/tum_fr1_160x120.mcap`, made by `scripts/make_sample.py`). It is embedded in
-//! the binary so the command works from any directory.
+//! the binary so the command works from any directory. The sample is processed with the
+//! defaults of `rigidflow process`, and the camera motion of each pair is printed.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use clap::Parser;
 
 use super::Outcome;
-use crate::log::RgbdOptions;
+use crate::cli::{Cli, Command};
+use crate::log::rgbd::se3_of;
+use crate::log::ros::{self, decode_cdr};
+use crate::log::{topics, LogReader};
 
 /// The built-in sample log.
 pub const SAMPLE_MCAP: &[u8] = include_bytes!("../../samples/tum_fr1_160x120.mcap");
 
-/// Writes the sample to a fresh file in the temp dir and returns its path.
-pub fn sample_path() -> anyhow::Result<PathBuf> {
-    let path = std::env::temp_dir().join(format!("rigidflow-sample-{}.mcap", std::process::id()));
+/// The folder the sample run writes into (under the system temp dir).
+pub fn sample_dir() -> PathBuf {
+    std::env::temp_dir().join("rigidflow-sample")
+}
+
+/// Writes the sample log into [`sample_dir`] and returns its path.
+pub fn write_sample() -> anyhow::Result<PathBuf> {
+    let dir = sample_dir();
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join("tum_fr1_160x120.mcap");
     let mut f =
         std::fs::File::create(&path).with_context(|| format!("writing {}", path.display()))?;
     f.write_all(SAMPLE_MCAP)
@@ -24,19 +36,59 @@ pub fn sample_path() -> anyhow::Result<PathBuf> {
     Ok(path)
 }
 
+fn print_pairs(out: &Path) -> anyhow::Result<()> {
+    let reader = LogReader::open(out)?;
+    let mut motions = std::collections::BTreeMap::new();
+    let mut stats = Vec::new();
+    for m in reader.messages()? {
+        let m = m?;
+        if m.channel.topic == topics::STATS {
+            stats.push(decode_cdr::<ros::PairStats>(&m.data)?.into_summary());
+        } else if m.channel.topic == topics::CAMERA_MOTION {
+            let t: ros::TransformStamped = decode_cdr(&m.data)?;
+            let pose = se3_of(&t.transform).context("camera motion is not a rigid transform")?;
+            motions.insert(t.header.stamp.to_ns().unwrap_or(0), pose);
+        }
+    }
+    println!("pair  stamp (s)             translation (cm)   rotation (°)   points  inliers  residual (px)");
+    for (i, (stamp, points, inliers, residual)) in stats.iter().enumerate() {
+        let Some(c1) = motions.get(stamp) else {
+            continue;
+        };
+        println!(
+            "{i:>4}  {:>20.6}  {:>16.2}  {:>13.3}  {points:>7}  {inliers:>7}  {residual:>13.3}",
+            *stamp as f64 * 1e-9,
+            c1.translation.vector.norm() * 100.0,
+            c1.rotation.angle().to_degrees()
+        );
+    }
+    Ok(())
+}
+
 /// Runs the main job on the built-in sample.
 pub fn run() -> anyhow::Result<Outcome> {
-    let path = sample_path()?;
+    let input = write_sample()?;
+    let output = sample_dir().join("tum_fr1_160x120.rigidflow.mcap");
     eprintln!(
-        "rigidflow: no command given; inspecting the built-in sample (see --help for the commands)"
+        "rigidflow: no command given; processing the built-in sample (samples/tum_fr1_160x120.mcap) — see --help for the commands"
     );
-    let result = super::inspect::inspect_file(
-        &path,
-        Some(std::path::Path::new(
-            "built-in sample (samples/tum_fr1_160x120.mcap)",
-        )),
-        &RgbdOptions::default(),
+    let cli = Cli::try_parse_from([
+        "rigidflow",
+        "process",
+        &input.to_string_lossy(),
+        "-o",
+        &output.to_string_lossy(),
+    ])?;
+    let Some(Command::Process(args)) = cli.command else {
+        anyhow::bail!("internal: the sample command line did not parse as process");
+    };
+    let outcome = super::process::run(&args)?;
+    print_pairs(&output)?;
+    println!(
+        "\nthe camera motion C1 of each pair (frame t → t+1 camera coordinates); all results are in {}\n\
+         inspect it with: rigidflow inspect {}",
+        output.display(),
+        output.display()
     );
-    let _ = std::fs::remove_file(&path);
-    result
+    Ok(outcome)
 }

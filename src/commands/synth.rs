@@ -82,7 +82,8 @@ pub fn write_step(
     Ok(())
 }
 
-fn write_png(path: &Path, img: &crate::frame::ColorImage) -> anyhow::Result<()> {
+/// Writes an RGB8 image as PNG.
+pub fn write_png(path: &Path, img: &crate::frame::ColorImage) -> anyhow::Result<()> {
     let bytes: Vec<u8> = img.data.iter().flatten().copied().collect();
     image::RgbImage::from_raw(img.width as u32, img.height as u32, bytes)
         .context("preview size")?

@@ -247,6 +247,18 @@ pub struct PairStats<'a> {
     pub pose_source: std::borrow::Cow<'a, str>,
 }
 
+impl PairStats<'_> {
+    /// `(stamp_ns, points_used, inliers, residual_px)`, for printing.
+    pub fn into_summary(self) -> (u64, u32, u32, f32) {
+        (
+            self.header.stamp.to_ns().unwrap_or(0),
+            self.points_used,
+            self.inliers,
+            self.residual_px,
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
