@@ -68,6 +68,51 @@ pub fn huber(e: f64, k: f64) -> f64 {
     }
 }
 
+/// A pose prepared for many projections: its rotation as a matrix (cheaper per point
+/// than the quaternion) and the intrinsics.
+#[derive(Clone, Copy)]
+struct Projector {
+    rotation: nalgebra::Matrix3<f64>,
+    translation: Vector3<f64>,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+}
+
+impl Projector {
+    fn new(k: &Intrinsics, cam1_from_cam0: &Se3) -> Self {
+        Self {
+            rotation: *cam1_from_cam0.rotation.to_rotation_matrix().matrix(),
+            translation: cam1_from_cam0.translation.vector,
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        }
+    }
+
+    /// Residual `π(C1 p₀) − u₁` and the moved point; `None` behind the camera.
+    #[inline]
+    fn residual(&self, obs: &Observation) -> Option<([f64; 2], Vector3<f64>)> {
+        let q = self.rotation * obs.p0.coords + self.translation;
+        if q.z < MIN_Z_M {
+            return None;
+        }
+        let iz = 1.0 / q.z;
+        let u = self.fx * q.x * iz + self.cx;
+        let v = self.fy * q.y * iz + self.cy;
+        Some(([u - obs.u1[0], v - obs.u1[1]], q))
+    }
+
+    #[inline]
+    fn residual_px(&self, obs: &Observation) -> f64 {
+        self.residual(obs)
+            .map(|(r, _)| (r[0] * r[0] + r[1] * r[1]).sqrt())
+            .unwrap_or(BEHIND_CAMERA_PX)
+    }
+}
+
 /// Reprojection residual `π(C1 p₀) − u₁` and the moved point; `None` behind the camera.
 #[inline]
 pub fn residual(
@@ -75,21 +120,15 @@ pub fn residual(
     cam1_from_cam0: &Se3,
     obs: &Observation,
 ) -> Option<([f64; 2], Point3<f64>)> {
-    let q = cam1_from_cam0 * obs.p0;
-    if q.z < MIN_Z_M {
-        return None;
-    }
-    let u = k.fx * q.x / q.z + k.cx;
-    let v = k.fy * q.y / q.z + k.cy;
-    Some(([u - obs.u1[0], v - obs.u1[1]], q))
+    Projector::new(k, cam1_from_cam0)
+        .residual(obs)
+        .map(|(r, q)| (r, Point3::from(q)))
 }
 
 /// Length of the reprojection residual, pixels (`BEHIND_CAMERA_PX` behind the camera).
 #[inline]
 pub fn residual_px(k: &Intrinsics, cam1_from_cam0: &Se3, obs: &Observation) -> f64 {
-    residual(k, cam1_from_cam0, obs)
-        .map(|(r, _)| r[0].hypot(r[1]))
-        .unwrap_or(BEHIND_CAMERA_PX)
+    Projector::new(k, cam1_from_cam0).residual_px(obs)
 }
 
 /// Robust cost and IRLS normal equations `(H, g)` at a pose.
@@ -122,6 +161,7 @@ fn linearise(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> L
 }
 
 fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> Linearisation {
+    let projector = Projector::new(k, pose);
     let mut lin = Linearisation {
         cost: 0.0,
         hessian: Matrix6::zeros(),
@@ -129,11 +169,11 @@ fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64
     };
     let mut upper = [[0.0f64; 6]; 6];
     for o in obs {
-        let Some((r, q)) = residual(k, pose, o) else {
+        let Some((r, q)) = projector.residual(o) else {
             lin.cost += huber(BEHIND_CAMERA_PX, huber_k);
             continue;
         };
-        let e = r[0].hypot(r[1]);
+        let e = (r[0] * r[0] + r[1] * r[1]).sqrt();
         lin.cost += huber(e, huber_k);
         let weight = if e <= huber_k { 1.0 } else { huber_k / e };
         // Rows of d(u, v)/dξ: the pinhole derivative d(u, v)/dq times dq/dξ = [I | -[q]×]
@@ -266,26 +306,26 @@ pub fn solve_gated(
         let solution = solve(k, &subset, &pose, settings);
         pose = solution.cam1_from_cam0;
         iterations += solution.iterations;
+        let projector = Projector::new(k, &pose);
         let gated: Vec<bool> = obs
             .iter()
-            .map(|o| residual_px(k, &pose, o) <= gate_px)
+            .map(|o| projector.residual_px(o) <= gate_px)
             .collect();
         let passed = gated.iter().filter(|&&g| g).count();
         if passed < min_inliers {
             return Err(passed);
         }
-        if gated == active {
+        let settled = gated == active;
+        active = gated;
+        if settled {
             break;
         }
-        active = gated;
     }
-    let inliers = obs
-        .iter()
-        .map(|o| residual_px(k, &pose, o) <= gate_px)
-        .collect();
+    // `active` is the gate evaluated at the final pose (the loop ends right after it
+    // is recomputed).
     Ok(GatedSolution {
         cam1_from_cam0: pose,
-        inliers,
+        inliers: active,
         iterations,
     })
 }
