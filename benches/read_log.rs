@@ -25,6 +25,19 @@ fn peak_rss_mb() -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
+/// CPU time of this thread, seconds (Linux schedstat); reading is single-threaded, so
+/// MB per CPU-second is the throughput an unshared core would give.
+fn cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |ns| ns * 1e-9)
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let arg = |name: &str| {
@@ -91,12 +104,13 @@ fn main() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
     let base = peak_rss_mb();
 
-    let t0 = Instant::now();
+    let (t0, c0) = (Instant::now(), cpu_s());
     let reader = LogReader::open(&path).unwrap();
     let s = scan(&reader, |_| {}).unwrap();
     let scan_s = t0.elapsed().as_secs_f64();
+    let scan_cpu = cpu_s() - c0;
     let streams = s.rgbd_streams(&path, &RgbdOptions::default()).unwrap();
-    let t1 = Instant::now();
+    let (t1, c1) = (Instant::now(), cpu_s());
     let mut n = 0usize;
     let mut checksum = 0f64;
     for f in RgbdReader::new(&reader, &streams).unwrap() {
@@ -105,14 +119,24 @@ fn main() {
         n += 1;
     }
     let decode_s = t1.elapsed().as_secs_f64();
+    let decode_cpu = cpu_s() - c1;
     println!("file: {} ({file_mb:.0} MB, {compression:?} chunks, {n} RGB-D frames, checksum {checksum:.1})", path.display());
-    println!("header pass: {scan_s:.2} s = {:.0} MB/s", file_mb / scan_s);
+    println!(
+        "header pass: {scan_s:.2} s = {:.0} MB/s wall, {:.0} MB/CPU-s",
+        file_mb / scan_s,
+        file_mb / scan_cpu
+    );
     println!(
         "decode pass: {decode_s:.2} s = {:.0} MB/s ({:.0} frames/s)",
         file_mb / decode_s,
         n as f64 / decode_s
     );
-    println!("both passes: {:.0} MB/s", file_mb / (scan_s + decode_s));
+    println!("decode pass CPU: {:.0} MB/CPU-s", file_mb / decode_cpu);
+    println!(
+        "both passes: {:.0} MB/s wall, {:.0} MB/CPU-s",
+        file_mb / (scan_s + decode_s),
+        file_mb / (scan_cpu + decode_cpu)
+    );
     println!(
         "peak_rss_mb={:.1} (before reading {base:.1})",
         peak_rss_mb()

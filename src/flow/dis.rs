@@ -2,8 +2,8 @@
 //! Inverse Search", ECCV 2016, Algorithm 1), following OpenCV's `DISOpticalFlow`:
 //! grayscale frames, an area-averaged image pyramid from the coarsest scale (chosen from
 //! the image and patch size as OpenCV does) down to `finest_scale`, and on every scale
-//! the inverse patch search ([`super::patch_search`]), densification
-//! ([`super::densify`]) and variational refinement ([`super::variational`]); the flow
+//! the inverse patch search (`patch_search.rs`), densification
+//! (`densify.rs`) and variational refinement ([`super::variational`]); the flow
 //! is carried between scales by bilinear upsampling and finally resized to the input
 //! resolution.
 //!

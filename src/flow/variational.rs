@@ -409,26 +409,31 @@ pub(crate) fn refine(
                 },
             );
         }
-        for _ in 0..params.sor_iterations {
-            for c in 0..2 {
-                let (own, other) = split_colours(&mut inc, c);
-                let ctx = SorRow {
-                    lay,
-                    c,
-                    other,
-                    sys_own: &sys[c],
-                    sys_other: &sys[1 - c],
-                    omega: params.omega,
-                };
-                for_each_row(
-                    &mut own[interior(F_FIELDS)],
-                    F_FIELDS * lay.cols,
-                    parallel,
-                    |y, row| {
-                        ctx.run(y, row);
-                    },
-                );
+        if parallel {
+            // Whole half-sweeps, each colour's rows split over the threads.
+            for _ in 0..params.sor_iterations {
+                for c in 0..2 {
+                    let (own, other) = split_colours(&mut inc, c);
+                    let ctx = SorRow {
+                        lay,
+                        c,
+                        other,
+                        sys_own: &sys[c],
+                        sys_other: &sys[1 - c],
+                        omega: params.omega,
+                    };
+                    for_each_row(
+                        &mut own[interior(F_FIELDS)],
+                        F_FIELDS * lay.cols,
+                        true,
+                        |y, row| {
+                            ctx.run(y, row);
+                        },
+                    );
+                }
             }
+        } else {
+            sor_wavefront(&mut inc, &sys, lay, params);
         }
     }
     for_each_row(flow, w, parallel, |y, row| {
@@ -458,6 +463,43 @@ pub(crate) fn refine(
             };
         }
     });
+}
+
+/// All SOR iterations in one pass over the rows, for the single-threaded path: in step
+/// `t`, iteration `i` updates red row `t - 2i`, then black row `t - 2i - 1`. Every row
+/// then sees exactly the neighbour values it sees in whole half-sweeps (red rows of an
+/// iteration read the black rows of the previous one, black rows the red rows of their
+/// own), so the result is bit-identical, with the data of a few rows kept in cache.
+fn sor_wavefront(
+    inc: &mut [Vec<f32>; 2],
+    sys: &[Vec<f32>; 2],
+    lay: RbLayout,
+    params: &VariationalParams,
+) {
+    let (h, n) = (lay.h as isize, params.sor_iterations as isize);
+    let block = F_FIELDS * lay.cols;
+    let mut update = |c: usize, y: isize| {
+        if (0..h).contains(&y) {
+            let y = y as usize;
+            let (own, other) = split_colours(inc, c);
+            let ctx = SorRow {
+                lay,
+                c,
+                other,
+                sys_own: &sys[c],
+                sys_other: &sys[1 - c],
+                omega: params.omega,
+            };
+            ctx.run(y, &mut own[(y + 1) * block..(y + 2) * block]);
+        }
+    };
+    for t in 0..h + 2 * n {
+        for i in 0..n {
+            let red = t - 2 * i;
+            update(0, red);
+            update(1, red - 1);
+        }
+    }
 }
 
 /// Colour `c`'s plane mutably and the other colour's plane.

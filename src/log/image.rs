@@ -116,10 +116,15 @@ pub fn decode_color(img: &Image) -> Result<ColorImage, ImageDecodeError> {
     let mut data = Vec::with_capacity(w * h);
     for y in 0..h {
         let row = &img.data[y * step..y * step + w * bpp];
-        data.extend(
-            row.chunks_exact(bpp)
-                .map(|px| [px[order[0]], px[order[1]], px[order[2]]]),
-        );
+        if enc == "rgb8" {
+            // Already the frame layout: one copy of the row.
+            data.extend_from_slice(bytemuck::cast_slice::<u8, [u8; 3]>(row));
+        } else {
+            data.extend(
+                row.chunks_exact(bpp)
+                    .map(|px| [px[order[0]], px[order[1]], px[order[2]]]),
+            );
+        }
     }
     Ok(Plane {
         width: w,

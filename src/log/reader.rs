@@ -314,6 +314,64 @@ fn read_chunk(
         Err(e) => return Err(e.to_string()),
     };
     let mut messages = Vec::new();
+    let channel_of = |id: u16| {
+        channels.get(&id).cloned().ok_or_else(|| {
+            format!("a message refers to channel {id}, which the summary does not define")
+        })
+    };
+    if header.compression.is_empty() {
+        // Uncompressed chunk: check its CRC and take the messages straight out of the
+        // record bytes (one copy per message instead of three).
+        if header.uncompressed_size != data.len() as u64 {
+            return Err(format!(
+                "chunk declares {} record bytes but holds {}",
+                header.uncompressed_size,
+                data.len()
+            ));
+        }
+        if header.uncompressed_crc != 0 {
+            let crc = crc32fast::hash(&data);
+            if crc != header.uncompressed_crc {
+                return Err(format!(
+                    "chunk CRC mismatch (expected {:08X}, got {crc:08X})",
+                    header.uncompressed_crc
+                ));
+            }
+        }
+        let mut rest: &[u8] = &data;
+        while !rest.is_empty() {
+            let (op, len) = match rest {
+                [op, l @ ..] if l.len() >= 8 => {
+                    let mut b = [0u8; 8];
+                    b.copy_from_slice(&l[..8]);
+                    (*op, u64::from_le_bytes(b))
+                }
+                _ => return Err("the chunk ends inside a record header".to_string()),
+            };
+            let Some(len) = usize::try_from(len).ok().filter(|&l| l <= rest.len() - 9) else {
+                return Err(format!(
+                    "a record declares {len} bytes, more than the chunk has left"
+                ));
+            };
+            let body = &rest[9..9 + len];
+            rest = &rest[9 + len..];
+            if op != mcap::records::op::MESSAGE {
+                continue;
+            }
+            if let Record::Message { header, data } =
+                mcap::parse_record(op, body).map_err(|e| e.to_string())?
+            {
+                messages.push(Message {
+                    channel: channel_of(header.channel_id)?,
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: Cow::Owned(data.into_owned()),
+                });
+            }
+        }
+        return Ok((messages, index.chunk_length));
+    }
     for item in mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())? {
         match item.map_err(|e| e.to_string())? {
             Record::Message { header, data } => {
