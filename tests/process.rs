@@ -243,3 +243,62 @@ fn redwood_camera_motion_matches_the_trajectory() {
         assert!(t_mm < 5.0 && r_deg < 0.2, "error {t_mm} mm {r_deg}°");
     }
 }
+
+/// Oracle mode: on static, visible pixels the ego-motion flow that process writes equals
+/// the ground-truth optical flow to < 0.01 px (a static pixel moves only with the camera).
+#[test]
+fn oracle_ego_motion_flow_equals_the_true_flow_on_static_pixels() {
+    use rigidflow::log::aux::{AuxMessage, AuxReader};
+    use rigidflow::log::{rgbd::scan, topics, LogReader};
+    let dir = tempfile::tempdir().unwrap();
+    let (gt, out) = (dir.path().join("m.mcap"), dir.path().join("o.mcap"));
+    synth(&gt, "mid", "31");
+    process(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
+    let gt_reader = LogReader::open(&gt).unwrap();
+    let stamps: Vec<u64> = {
+        let s = scan(&gt_reader, |_| {}).unwrap();
+        s.transforms.iter().map(|t| t.stamp_ns).collect()
+    };
+    let mut g = AuxReader::new(
+        &gt_reader,
+        &[
+            topics::GT_OPTICAL_FLOW,
+            topics::GT_RIGIDITY,
+            topics::GT_OCCLUSION,
+        ],
+    )
+    .unwrap();
+    let out_reader = LogReader::open(&out).unwrap();
+    let mut o = AuxReader::new(&out_reader, &[topics::EGO_FLOW]).unwrap();
+    let (mut sum, mut n, mut worst) = (0.0f64, 0usize, 0.0f64);
+    for &s in &stamps[..stamps.len() - 1] {
+        let Some(AuxMessage::Flow(flow)) = g.take(topics::GT_OPTICAL_FLOW, s).unwrap() else {
+            panic!()
+        };
+        let Some(AuxMessage::Mask(rig)) = g.take(topics::GT_RIGIDITY, s).unwrap() else {
+            panic!()
+        };
+        let Some(AuxMessage::Mask(occ)) = g.take(topics::GT_OCCLUSION, s).unwrap() else {
+            panic!()
+        };
+        let Some(AuxMessage::Flow(ef)) = o.take(topics::EGO_FLOW, s).unwrap() else {
+            panic!()
+        };
+        for i in 0..flow.len() {
+            if rig.data[i] == 255 && occ.data[i] == 0 && ef.data[i][0].is_finite() {
+                let e = f64::from(
+                    (ef.data[i][0] - flow.data[i][0]).hypot(ef.data[i][1] - flow.data[i][1]),
+                );
+                sum += e;
+                worst = worst.max(e);
+                n += 1;
+            }
+        }
+    }
+    assert!(n > 20_000, "{n} static pixels");
+    let mean = sum / n as f64;
+    assert!(
+        mean < 0.01,
+        "mean |EF - flow| {mean} px on static pixels (worst {worst})"
+    );
+}

@@ -9,8 +9,9 @@ use anyhow::Context;
 use super::Outcome;
 use crate::camera::Se3;
 use crate::cli::{FlowArg, ProcessArgs, RigidityArg};
+use crate::flow::PairFlow;
 use crate::frame::{FlowField, Mask, RgbdFrame};
-use crate::log::aux::{AuxMessage, AuxReader};
+use crate::log::aux::{AuxMessage, AuxReader, GroundTruthFlow};
 use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{ros, schema, topics, LogError, LogReader, LogWriter};
 use crate::pipeline::pair::{estimate_pair, rigid_ratio, PairInputs, PairResult, PoseConfig};
@@ -44,7 +45,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             );
         }
     }
-    let mut aux = AuxReader::new(&reader, &needed)?;
+    let mut aux = AuxReader::new(&reader, &[topics::GT_RIGIDITY])?;
     let mut pose = PoseConfig {
         method: args.pose,
         ..PoseConfig::default()
@@ -54,8 +55,13 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         FlowArg::Dis => "dis",
         FlowArg::Gt => "gt",
     };
-    let dis =
-        crate::flow::DisOpticalFlow::with_params(args.dis.params()).context("DIS parameters")?;
+    let mut flow: Box<dyn PairFlow> = match args.flow {
+        FlowArg::Dis => Box::new(
+            crate::flow::DisOpticalFlow::with_params(args.dis.params())
+                .context("DIS parameters")?,
+        ),
+        FlowArg::Gt => Box::new(GroundTruthFlow::new(&reader)?),
+    };
     let rigidity_source = match args.rigidity {
         RigidityArg::Gt => "gt",
         RigidityArg::None => "none",
@@ -86,16 +92,9 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             };
             if let Some(f0) = prev.take() {
                 let t0 = Instant::now();
-                let (fwd, bwd) = match args.flow {
-                    FlowArg::Dis => crate::flow::forward_backward(&dis, &f0.color, &frame.color)
-                        .with_context(|| {
-                            format!("optical flow of the pair at stamp {}", f0.stamp_ns)
-                        })?,
-                    FlowArg::Gt => (
-                        take_flow(&mut aux, topics::GT_OPTICAL_FLOW, &f0)?,
-                        take_flow(&mut aux, topics::GT_OPTICAL_FLOW_BACKWARD, &f0)?,
-                    ),
-                };
+                let (fwd, bwd) = flow.pair_flow(&f0, &frame).with_context(|| {
+                    format!("optical flow of the pair at stamp {}", f0.stamp_ns)
+                })?;
                 let (r0, r1) = match args.rigidity {
                     RigidityArg::Gt => (
                         Some(take_mask(&mut aux, topics::GT_RIGIDITY, &f0)?),
@@ -222,17 +221,6 @@ fn check_size<T>(
         );
     }
     Ok(())
-}
-
-fn take_flow(aux: &mut AuxReader, topic: &str, frame: &RgbdFrame) -> anyhow::Result<FlowField> {
-    match aux.take(topic, frame.stamp_ns)? {
-        Some(AuxMessage::Flow(f)) => {
-            check_size(topic, &f, frame)?;
-            Ok(f)
-        }
-        Some(_) => anyhow::bail!("{topic} is not a 32FC2 flow image"),
-        None => Err(missing(topic, frame)),
-    }
 }
 
 fn take_mask(aux: &mut AuxReader, topic: &str, frame: &RgbdFrame) -> anyhow::Result<Mask> {

@@ -26,7 +26,7 @@ pub use dis::{DisOpticalFlow, DisParams, DisPreset};
 pub use flo::{read_flo, write_flo};
 pub use variational::VariationalParams;
 
-use crate::frame::{ColorImage, FlowField};
+use crate::frame::{ColorImage, FlowField, RgbdFrame};
 
 /// A dense optical-flow method: two colour frames in, the forward flow of `frame0` out.
 ///
@@ -99,6 +99,32 @@ pub enum FlowError {
     /// Reading or writing a stream failed.
     #[error("flow I/O: {0}")]
     Io(#[from] std::io::Error),
+    /// A flow source other than a method (the ground truth of a log) could not deliver.
+    #[error("{0}")]
+    Source(String),
+}
+
+/// Where the pipeline gets a pair's flow from: any [`OpticalFlow`] method, computed
+/// from the colour images in both directions, or the ground truth a log carries
+/// (`crate::log::aux::GroundTruthFlow`), which needs the frames' stamps — hence frames,
+/// not images, in and `&mut self` for sources that read as they go.
+pub trait PairFlow: Send {
+    /// Forward (t → t+1) and backward (t+1 → t) flow of the pair.
+    fn pair_flow(
+        &mut self,
+        frame0: &RgbdFrame,
+        frame1: &RgbdFrame,
+    ) -> Result<(FlowField, FlowField), FlowError>;
+}
+
+impl<T: OpticalFlow> PairFlow for T {
+    fn pair_flow(
+        &mut self,
+        frame0: &RgbdFrame,
+        frame1: &RgbdFrame,
+    ) -> Result<(FlowField, FlowField), FlowError> {
+        forward_backward(self, &frame0.color, &frame1.color)
+    }
 }
 
 /// Forward flow (`frame0` → `frame1`) and backward flow (`frame1` → `frame0`) of a pair,

@@ -172,3 +172,66 @@ impl AuxReader {
         self.buffer.retain(|(_, s), _| *s >= stamp_ns);
     }
 }
+
+/// The ground-truth flow of a log (`/gt/optical_flow` and `/gt/optical_flow_backward`,
+/// stamped with frame t's stamp) as a [`crate::flow::PairFlow`] source, for the oracle
+/// mode and tests.
+pub struct GroundTruthFlow {
+    aux: AuxReader,
+}
+
+impl GroundTruthFlow {
+    /// Reads the ground-truth flow topics of `reader`.
+    pub fn new(reader: &LogReader) -> Result<Self, LogError> {
+        Ok(Self {
+            aux: AuxReader::new(
+                reader,
+                &[
+                    super::topics::GT_OPTICAL_FLOW,
+                    super::topics::GT_OPTICAL_FLOW_BACKWARD,
+                ],
+            )?,
+        })
+    }
+
+    fn flow(
+        &mut self,
+        topic: &str,
+        frame: &crate::frame::RgbdFrame,
+    ) -> Result<FlowField, crate::flow::FlowError> {
+        let source = |d: String| crate::flow::FlowError::Source(d);
+        match self
+            .aux
+            .take(topic, frame.stamp_ns)
+            .map_err(|e| source(e.to_string()))?
+        {
+            Some(AuxMessage::Flow(f))
+                if (f.width, f.height) == (frame.color.width, frame.color.height) =>
+            {
+                Ok(f)
+            }
+            Some(AuxMessage::Flow(f)) => Err(source(format!(
+                "{topic} at stamp {} is {}×{}, the frame is {}×{}",
+                frame.stamp_ns, f.width, f.height, frame.color.width, frame.color.height
+            ))),
+            Some(_) => Err(source(format!("{topic} is not a 32FC2 flow image"))),
+            None => Err(source(format!(
+                "{topic} has no message stamped {} (frame {})",
+                frame.stamp_ns, frame.seq
+            ))),
+        }
+    }
+}
+
+impl crate::flow::PairFlow for GroundTruthFlow {
+    fn pair_flow(
+        &mut self,
+        frame0: &crate::frame::RgbdFrame,
+        _frame1: &crate::frame::RgbdFrame,
+    ) -> Result<(FlowField, FlowField), crate::flow::FlowError> {
+        let forward = self.flow(super::topics::GT_OPTICAL_FLOW, frame0)?;
+        let backward = self.flow(super::topics::GT_OPTICAL_FLOW_BACKWARD, frame0)?;
+        self.aux.forget_before(frame0.stamp_ns);
+        Ok((forward, backward))
+    }
+}

@@ -391,6 +391,58 @@ mod tests {
     }
 
     #[test]
+    fn thirty_percent_outliers_do_not_stop_convergence() {
+        // Proves the robustness the issue asks for: with 30 % of the correspondences
+        // replaced by gross outliers (targets anywhere in a 320×240 image, seeded), the
+        // Huber solve from identity plus the outlier gate still lands on the true C1 and
+        // gates out exactly the corrupted points that are off by more than the gate.
+        use rand_chacha::rand_core::{Rng, SeedableRng};
+        let k = Intrinsics::new(300.0, 300.0, 160.0, 120.0);
+        let truth = Se3::new(
+            Vector3::new(0.06, -0.02, 0.04),
+            Vector3::new(0.02, -0.03, 0.01),
+        );
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let uniform =
+            |rng: &mut rand_chacha::ChaCha8Rng| (rng.next_u32() as f64) / (u32::MAX as f64);
+        let points: Vec<Point3<f64>> = (0..2000)
+            .map(|i| {
+                let a = i as f64;
+                Point3::new(
+                    (a * 0.37).sin() * 1.5,
+                    (a * 0.61).cos(),
+                    2.0 + (a * 0.13).sin().abs() * 3.0,
+                )
+            })
+            .collect();
+        let mut corrupted = vec![false; points.len()];
+        let obs: Vec<Observation> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let u = k.project(&(truth * p)).unwrap();
+                if i % 10 < 3 {
+                    let (x, y) = (uniform(&mut rng) * 320.0, uniform(&mut rng) * 240.0);
+                    corrupted[i] = (x - u.x).hypot(y - u.y) > 3.0;
+                    Observation { p0: *p, u1: [x, y] }
+                } else {
+                    Observation {
+                        p0: *p,
+                        u1: [u.x, u.y],
+                    }
+                }
+            })
+            .collect();
+        let sol = solve_gated(&k, &obs, &Se3::identity(), &settings(), 3.0, 10).unwrap();
+        let err = truth.inverse() * sol.cam1_from_cam0;
+        assert!(err.translation.vector.norm() < 1e-6, "{err:?}");
+        assert!(err.rotation.angle() < 1e-6);
+        for (i, &inlier) in sol.inliers.iter().enumerate() {
+            assert_eq!(inlier, !corrupted[i], "point {i}");
+        }
+    }
+
+    #[test]
     fn converges_from_identity_to_the_exact_motion() {
         // Proves quadratic-ish convergence to the true pose from identity on exact data.
         let k = Intrinsics::new(300.0, 300.0, 160.0, 120.0);
