@@ -113,3 +113,57 @@ fn garbage_and_flipped_bytes_never_panic() {
         );
     }
 }
+
+/// A colour topic in an encoding rigidflow does not read: every frame is reported with
+/// the file, topic, message index and encoding; process finishes with exit 3 and no
+/// pair, never a silently wrong result.
+#[test]
+fn unknown_encoding_names_topic_message_and_encoding() {
+    use rigidflow::camera::Intrinsics;
+    use rigidflow::frame::Plane;
+    use rigidflow::log::ros::{Header, Image, Time};
+    use rigidflow::log::{schema, LogWriter, OutputCompression};
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("yuv.mcap");
+    let mut w = LogWriter::create(&log, OutputCompression::None).unwrap();
+    let k = Intrinsics::new(50.0, 50.0, 3.5, 2.5);
+    for t in 0..3u64 {
+        let stamp = 1_000_000_000 + t * 33_000_000;
+        let img = Image {
+            header: Header {
+                stamp: Time::from_ns(stamp),
+                frame_id: "cam".into(),
+            },
+            height: 6,
+            width: 8,
+            encoding: "yuv422".into(),
+            is_bigendian: 0,
+            step: 16,
+            data: vec![128u8; 96].into(),
+        };
+        w.write("/cam/color", schema::IMAGE, stamp, &img).unwrap();
+        w.write_depth_16uc1("/cam/depth", stamp, "cam", &Plane::filled(8, 6, 1.0))
+            .unwrap();
+        w.write_camera_info("/cam/camera_info", stamp, "cam", (8, 6), &k)
+            .unwrap();
+    }
+    w.finish().unwrap();
+    let out = dir.path().join("out.mcap");
+    let run = rigidflow(&[
+        "process",
+        log.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--color-topic",
+        "/cam/color",
+    ]);
+    assert_eq!(run.code, 3, "{}", run.stderr);
+    assert!(
+        run.stderr.contains(
+            "yuv.mcap: topic /cam/color, message 0: unsupported colour encoding `yuv422`"
+        ),
+        "{}",
+        run.stderr
+    );
+    assert!(run.stdout.contains(": 0 pairs"), "{}", run.stdout);
+}
