@@ -78,6 +78,43 @@ fn bench(c: &mut Criterion) {
         })
         .expect("solve");
     eprintln!("10 000 points: {} iterations", sol.iterations);
+    // CPU time of the whole process per solve (all threads, from schedstat): what one
+    // unshared core would take, whatever else the machine runs.
+    let cpu_s = || -> f64 {
+        std::fs::read_dir("/proc/self/task")
+            .map(|tasks| {
+                tasks
+                    .filter_map(Result::ok)
+                    .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+                    .filter_map(|s| {
+                        s.split_whitespace()
+                            .next()
+                            .and_then(|v| v.parse::<f64>().ok())
+                    })
+                    .sum::<f64>()
+                    * 1e-9
+            })
+            .unwrap_or(f64::NAN)
+    };
+    let runs = 200;
+    let c0 = cpu_s();
+    for _ in 0..runs {
+        std::hint::black_box(pool.install(|| {
+            solve_gated(
+                &k,
+                &obs,
+                &Se3::identity(),
+                &settings,
+                refine.outlier_gate_px,
+                refine.min_points,
+            )
+            .ok()
+        }));
+    }
+    eprintln!(
+        "gauss-newton 10000 points: {:.3} ms CPU time per solve (one core)",
+        (cpu_s() - c0) / runs as f64 * 1e3
+    );
     c.bench_function("gauss-newton 10000 points (one core)", |b| {
         b.iter(|| {
             pool.install(|| {
