@@ -47,6 +47,8 @@ pub enum Command {
     /// Dense optical flow between two images (DIS with variational refinement), as
     /// Middlebury .flo, with an optional colour-coded PNG and a timing mode.
     Flow(FlowArgs),
+    /// Train the Rigidity-Transform Network on synthetic pairs generated in memory.
+    Train(TrainArgs),
     /// Score a processed log against ground truth (the paper's metrics, tables 1-3).
     Eval(EvalArgs),
     /// Render a synthetic dynamic RGB-D sequence with exact ground truth (flow, rigidity,
@@ -339,6 +341,9 @@ pub struct FlowArgs {
 /// Where the rigidity comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum RigidityArg {
+    /// The Rigidity-Transform Network (section 4.1): both frames' rigidity and the
+    /// initial camera motion (the shipped model, or --model).
+    Rtn,
     /// Ground truth from the log's /gt/rigidity (oracle).
     Gt,
     /// Every pixel treated as rigid, identity initialisation ("refine only" baseline).
@@ -359,9 +364,14 @@ pub struct ProcessArgs {
     /// DIS settings (with --flow dis).
     #[command(flatten)]
     pub dis: DisArgs,
-    /// Rigidity source.
+    /// Rigidity source (default: none until the RTN generalises to real logs; see the
+    /// model card in models/README.md).
     #[arg(long, value_enum, default_value_t = RigidityArg::None)]
     pub rigidity: RigidityArg,
+    /// RTN model file (safetensors, from `rigidflow train`); default: the shipped
+    /// models/rtn.safetensors, built into the binary.
+    #[arg(long, value_name = "MODEL.safetensors")]
+    pub model: Option<PathBuf>,
     /// Camera-motion estimator: the refinement of section 4.2, or the 3-point RANSAC baseline.
     #[arg(long, value_enum, default_value_t = crate::pipeline::pair::PoseMethod::Refine)]
     pub pose: crate::pipeline::pair::PoseMethod,
@@ -393,4 +403,41 @@ pub struct EvalArgs {
     /// Stream selection in the ground-truth log.
     #[command(flatten)]
     pub stream: StreamArgs,
+}
+
+/// `rigidflow train`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Where to write the model (safetensors).
+    #[arg(
+        short,
+        long,
+        value_name = "MODEL.safetensors",
+        default_value = "models/rtn.safetensors"
+    )]
+    pub output: PathBuf,
+    /// Optimiser steps.
+    #[arg(long, default_value_t = 1200)]
+    pub steps: usize,
+    /// Pairs per step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Peak Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Seed of the data, the initialisation and the batch order.
+    #[arg(long, default_value_t = 2018)]
+    pub seed: u64,
+    /// Distinct synthetic pairs held in memory.
+    #[arg(long, default_value_t = 1800)]
+    pub pairs: usize,
+    /// Channel-width multiplier (1.0 = the paper's 32…1024 channels).
+    #[arg(long, default_value_t = 0.25)]
+    pub width_multiplier: f32,
+    /// Network input width (multiple of 32).
+    #[arg(long, default_value_t = 128)]
+    pub input_width: usize,
+    /// Network input height (multiple of 32).
+    #[arg(long, default_value_t = 96)]
+    pub input_height: usize,
 }

@@ -13,4 +13,5 @@ pub mod log;
 pub mod motion;
 pub mod pipeline;
 pub mod refine;
+pub mod rtn;
 pub mod synth;

@@ -16,6 +16,7 @@ fn main() -> ExitCode {
         Some(Command::Process(args)) => commands::process::run(args),
         Some(Command::Eval(args)) => commands::eval::run(args),
         Some(Command::Flow(args)) => commands::flow::run(args),
+        Some(Command::Train(args)) => commands::train::run(args),
         None => commands::sample::run(),
     };
     match result {

@@ -7,6 +7,7 @@ pub mod inspect;
 pub mod process;
 pub mod sample;
 pub mod synth;
+pub mod train;
 
 /// How a command finished when it did not fail.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -15,6 +15,7 @@ use crate::log::aux::{AuxMessage, AuxReader, GroundTruthFlow};
 use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{ros, schema, topics, LogError, LogReader, LogWriter};
 use crate::pipeline::pair::{estimate_pair, rigid_ratio, PairInputs, PairResult, PoseConfig};
+use crate::rtn::RtnModel;
 
 /// Runs `process`.
 pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
@@ -63,8 +64,13 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         FlowArg::Gt => Box::new(GroundTruthFlow::new(&reader)?),
     };
     let rigidity_source = match args.rigidity {
+        RigidityArg::Rtn => "rtn",
         RigidityArg::Gt => "gt",
         RigidityArg::None => "none",
+    };
+    let model = match args.rigidity {
+        RigidityArg::Rtn => Some(load_model(args.model.as_deref())?),
+        _ => None,
     };
 
     let mut writer = LogWriter::create(&args.output, args.compression)?;
@@ -95,12 +101,19 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                 let (fwd, bwd) = flow.pair_flow(&f0, &frame).with_context(|| {
                     format!("optical flow of the pair at stamp {}", f0.stamp_ns)
                 })?;
-                let (r0, r1) = match args.rigidity {
-                    RigidityArg::Gt => (
+                let (r0, r1, init) = match (args.rigidity, &model) {
+                    (RigidityArg::Gt, _) => (
                         Some(take_mask(&mut aux, topics::GT_RIGIDITY, &f0)?),
                         Some(take_mask(&mut aux, topics::GT_RIGIDITY, &frame)?),
+                        Se3::identity(),
                     ),
-                    RigidityArg::None => (None, None),
+                    (RigidityArg::Rtn, Some(model)) => {
+                        let out = model
+                            .infer(&f0, &frame)
+                            .with_context(|| format!("RTN on the pair at stamp {}", f0.stamp_ns))?;
+                        (Some(out.rigidity0), Some(out.rigidity1), out.cam1_from_cam0)
+                    }
+                    _ => (None, None, Se3::identity()),
                 };
                 aux.forget_before(f0.stamp_ns);
                 summary.flow_s += t0.elapsed().as_secs_f64();
@@ -112,19 +125,20 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                     backward_flow: &bwd,
                     rigidity0: r0.as_ref(),
                     rigidity1: r1.as_ref(),
-                    init: Se3::identity(),
+                    init,
                 };
                 let pair = estimate_pair(&pose, &inputs)
                     .with_context(|| format!("pair at stamp {}", f0.stamp_ns))?;
                 summary.pose_s += t1.elapsed().as_secs_f64();
                 if let Some(why) = &pair.failure {
-                    summary.failures += 1;
-                    bar.suspend(|| {
-                        eprintln!(
-                            "rigidflow: pair {}: pose kept at identity: {why}",
-                            summary.pairs
-                        )
-                    });
+                    let what = if pair.refined {
+                        summary.rigidity_dropped += 1;
+                        "note"
+                    } else {
+                        summary.failures += 1;
+                        "camera motion kept at its initial value (RTN pose or identity)"
+                    };
+                    bar.suspend(|| eprintln!("rigidflow: pair {}: {what}: {why}", summary.pairs));
                 }
                 let t2 = Instant::now();
                 let names = Sources {
@@ -157,10 +171,11 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     writer.finish()?;
     let elapsed = started.elapsed().as_secs_f64();
     eprintln!(
-        "rigidflow: {} pairs in {elapsed:.2} s ({:.1} pairs/s); pose failures {}, frames skipped {}; time: flow+rigidity {:.2} s, pose+compose {:.2} s, write {:.2} s",
+        "rigidflow: {} pairs in {elapsed:.2} s ({:.1} pairs/s); pose failures {}, refined without rigidity {}, frames skipped {}; time: flow+rigidity {:.2} s, pose+compose {:.2} s, write {:.2} s",
         summary.pairs,
         summary.pairs as f64 / elapsed.max(1e-9),
         summary.failures,
+        summary.rigidity_dropped,
         summary.skipped_frames,
         summary.flow_s,
         summary.pose_s,
@@ -177,10 +192,29 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Complete)
 }
 
+/// The shipped RTN model (models/rtn.safetensors; see models/README.md).
+pub const SHIPPED_MODEL: &[u8] = include_bytes!("../../models/rtn.safetensors");
+
+/// The RTN model at `path`, or the shipped one.
+pub fn load_model(path: Option<&std::path::Path>) -> anyhow::Result<RtnModel> {
+    match path {
+        Some(p) => {
+            RtnModel::load(p).with_context(|| format!("loading the RTN model {}", p.display()))
+        }
+        None => {
+            let tensors =
+                candle_core::safetensors::load_buffer(SHIPPED_MODEL, &candle_core::Device::Cpu)
+                    .context("reading the shipped RTN model")?;
+            RtnModel::from_named(tensors).context("the shipped RTN model")
+        }
+    }
+}
+
 #[derive(Default)]
 struct Summary {
     pairs: usize,
     failures: usize,
+    rigidity_dropped: usize,
     skipped_frames: usize,
     flow_s: f64,
     pose_s: f64,

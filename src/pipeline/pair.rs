@@ -84,7 +84,7 @@ pub struct PairResult {
     pub iterations: usize,
     /// False when the pose stage failed and `init` was kept; `failure` says why.
     pub refined: bool,
-    /// Why the pose stage failed.
+    /// Why the pose stage failed, or why it ran without the rigidity.
     pub failure: Option<String>,
 }
 
@@ -109,12 +109,22 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     refine_input.depth1_m = Some(&inputs.frame1.depth_m);
     refine_input.rigidity0 = inputs.rigidity0;
     refine_input.rigidity1 = inputs.rigidity1;
-    let result = match cfg.method {
-        PoseMethod::Refine => {
-            refine::refine_camera_motion(&cfg.refine, &refine_input, &inputs.init)
-        }
-        PoseMethod::Ransac => refine::ransac_camera_motion(&cfg.refine, &cfg.ransac, &refine_input),
+    let run = |input: &RefineInput| match cfg.method {
+        PoseMethod::Refine => refine::refine_camera_motion(&cfg.refine, input, &inputs.init),
+        PoseMethod::Ransac => refine::ransac_camera_motion(&cfg.refine, &cfg.ransac, input),
     };
+    let mut result = run(&refine_input);
+    let mut rigidity_dropped = None;
+    if let (Err(refine::RefineError::TooFewPoints { found, .. }), Some(_)) =
+        (&result, inputs.rigidity0)
+    {
+        // The rigidity left too few static points (a mask that calls nearly everything
+        // moving): refine without it rather than keep the initial pose, and say so.
+        rigidity_dropped = Some(*found);
+        refine_input.rigidity0 = None;
+        refine_input.rigidity1 = None;
+        result = run(&refine_input);
+    }
     let (cam1_from_cam0, points_used, inliers, residual_px, iterations, refined, failure) =
         match result {
             Ok(r) => (
@@ -124,7 +134,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
                 r.residual_px,
                 r.iterations,
                 true,
-                None,
+                rigidity_dropped
+                    .map(|n| format!("the rigidity left {n} static points; refined without it")),
             ),
             Err(refine::RefineError::TooFewPoints { .. })
             | Err(refine::RefineError::MissingDepth1) => {

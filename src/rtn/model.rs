@@ -1,0 +1,235 @@
+//! RTN inference and model files (paper section 4.1; run as the authors'
+//! `run_inference.py` does): the network runs on (t, t+1) and on (t+1, t), the forward
+//! pass giving the camera motion `cam1_from_cam0` (the refinement's initial pose) and
+//! frame t's rigidity, the backward pass frame t+1's rigidity. The full-resolution logits
+//! are bilinearly resampled to the input image size and thresholded (rigid where the
+//! rigid logit is larger).
+//!
+//! Model files are safetensors holding every parameter under the released model's names
+//! plus `rtn.config` = `[width_multiplier, input_width, input_height]`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+
+use super::encode::{encode_frame, stack_pairs};
+use super::euler::pose_from_vector;
+use super::network::Rtn;
+use super::{RtnConfig, RtnError, RIGID_CLASS};
+use crate::camera::Se3;
+use crate::frame::{Mask, Plane, RgbdFrame};
+
+/// Name of the configuration tensor in a model file.
+const CONFIG_TENSOR: &str = "rtn.config";
+
+/// What the RTN predicts for a pair of frames.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RtnOutput {
+    /// Camera motion from frame t to t+1 (`p1 = cam1_from_cam0 * p0`).
+    pub cam1_from_cam0: Se3,
+    /// Rigidity of frame t's pixels at its resolution: 255 rigid (static), 0 moving.
+    pub rigidity0: Mask,
+    /// Rigidity of frame t+1's pixels (from the backward pass), 255 rigid.
+    pub rigidity1: Mask,
+}
+
+/// A trained RTN ready for inference.
+pub struct RtnModel {
+    net: Rtn,
+}
+
+impl RtnModel {
+    /// Wraps a network.
+    pub fn new(net: Rtn) -> Self {
+        Self { net }
+    }
+
+    /// The network.
+    pub fn network(&self) -> &Rtn {
+        &self.net
+    }
+
+    /// The network's shape.
+    pub fn config(&self) -> &RtnConfig {
+        self.net.config()
+    }
+
+    /// Reads a model file written by [`RtnModel::save`].
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, RtnError> {
+        let tensors = candle_core::safetensors::load(path.as_ref(), &Device::Cpu)?;
+        Self::from_named(tensors)
+    }
+
+    /// A model from the tensors of a model file (already read into memory).
+    pub fn from_named(mut tensors: HashMap<String, Tensor>) -> Result<Self, RtnError> {
+        let cfg = tensors
+            .remove(CONFIG_TENSOR)
+            .ok_or_else(|| RtnError::InvalidModel(format!("missing {CONFIG_TENSOR}")))?;
+        let v: Vec<f32> = cfg.flatten_all()?.to_vec1()?;
+        let [m, w, h] = v.as_slice() else {
+            return Err(RtnError::InvalidModel(format!(
+                "{CONFIG_TENSOR} is not 3 values"
+            )));
+        };
+        if !(w.fract() == 0.0 && h.fract() == 0.0 && *w > 0.0 && *h > 0.0) {
+            return Err(RtnError::InvalidModel("non-integer input size".into()));
+        }
+        let config = RtnConfig {
+            width_multiplier: *m,
+            input_width: *w as usize,
+            input_height: *h as usize,
+        };
+        let named: BTreeMap<String, Tensor> = tensors.into_iter().collect();
+        Ok(Self::new(Rtn::from_tensors(config, named)?))
+    }
+
+    /// Writes the model as safetensors (parameters, running statistics, shape).
+    pub fn save(&self, path: impl AsRef<Path>) -> Result<(), RtnError> {
+        let mut tensors = self.net.tensors()?;
+        let c = self.net.config();
+        tensors.insert(
+            CONFIG_TENSOR.to_string(),
+            Tensor::new(
+                &[
+                    c.width_multiplier,
+                    c.input_width as f32,
+                    c.input_height as f32,
+                ],
+                &Device::Cpu,
+            )?,
+        );
+        let tensors: HashMap<String, Tensor> = tensors.into_iter().collect();
+        candle_core::safetensors::save(&tensors, path.as_ref())?;
+        Ok(())
+    }
+
+    /// Camera motion and both frames' rigidity for a pair (frames of equal size, any
+    /// size; the network runs at its configured input size).
+    pub fn infer(&self, frame0: &RgbdFrame, frame1: &RgbdFrame) -> Result<RtnOutput, RtnError> {
+        let (w, h) = (frame0.color.width, frame0.color.height);
+        if (frame1.color.width, frame1.color.height) != (w, h) {
+            return Err(RtnError::InvalidInput(
+                "the two frames differ in size".into(),
+            ));
+        }
+        let c = self.net.config();
+        let (nw, nh) = (c.input_width, c.input_height);
+        let e0 = encode_frame(&frame0.color, &frame0.depth_m, &frame0.intrinsics, nw, nh)?;
+        let e1 = encode_frame(&frame1.color, &frame1.depth_m, &frame1.intrinsics, nw, nh)?;
+        // Batch of two: row 0 is t → t+1, row 1 is t+1 → t.
+        let input = stack_pairs(&[(&e0, &e1), (&e1, &e0)])?;
+        let (pose, logits) = self.net.forward(&input, false)?;
+        let pose: Vec<Vec<f32>> = pose.to_vec2()?;
+        let Some([tx, ty, tz, a, b, g]) = pose.first().and_then(|v| v.get(..6)) else {
+            return Err(RtnError::InvalidModel("pose output is not 6 values".into()));
+        };
+        let cam1_from_cam0 = pose_from_vector(&[tx, ty, tz, a, b, g].map(|&v| v as f64));
+        let full = logits
+            .first()
+            .ok_or_else(|| RtnError::InvalidModel("no rigidity output".into()))?;
+        let margin = (full.narrow(1, RIGID_CLASS, 1)? - full.narrow(1, 1 - RIGID_CLASS, 1)?)?;
+        let margin: Vec<f32> = margin.flatten_all()?.to_vec1()?;
+        let plane = nw * nh;
+        Ok(RtnOutput {
+            cam1_from_cam0,
+            rigidity0: resample_mask(&margin[..plane], nw, nh, w, h),
+            rigidity1: resample_mask(&margin[plane..2 * plane], nw, nh, w, h),
+        })
+    }
+}
+
+/// Thresholds a `nw × nh` logit margin bilinearly resampled to `w × h` (pixel-centre
+/// convention): 255 where the rigid class wins.
+fn resample_mask(margin: &[f32], nw: usize, nh: usize, w: usize, h: usize) -> Mask {
+    let sx = nw as f64 / w as f64;
+    let sy = nh as f64 / h as f64;
+    let mut out = Plane::filled(w, h, 0u8);
+    for y in 0..h {
+        let fy = ((y as f64 + 0.5) * sy - 0.5).clamp(0.0, (nh - 1) as f64);
+        let y0 = fy.floor() as usize;
+        let y1 = (y0 + 1).min(nh - 1);
+        let ay = (fy - y0 as f64) as f32;
+        for x in 0..w {
+            let fx = ((x as f64 + 0.5) * sx - 0.5).clamp(0.0, (nw - 1) as f64);
+            let x0 = fx.floor() as usize;
+            let x1 = (x0 + 1).min(nw - 1);
+            let ax = (fx - x0 as f64) as f32;
+            let m = |xx: usize, yy: usize| margin[yy * nw + xx];
+            let v = (1.0 - ay) * ((1.0 - ax) * m(x0, y0) + ax * m(x1, y0))
+                + ay * ((1.0 - ax) * m(x0, y1) + ax * m(x1, y1));
+            *out.at_mut(x, y) = if v > 0.0 { 255 } else { 0 };
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Intrinsics;
+
+    fn frame(w: usize, h: usize, shade: u8) -> RgbdFrame {
+        let mut color = Plane::filled(w, h, [shade, 100, 50]);
+        let mut depth = Plane::filled(w, h, 2.0f32);
+        for y in 0..h {
+            for x in 0..w {
+                *color.at_mut(x, y) = [(x * 7 % 255) as u8, (y * 5 % 255) as u8, shade];
+                *depth.at_mut(x, y) = 1.0 + (x + y) as f32 * 0.01;
+            }
+        }
+        RgbdFrame {
+            stamp_ns: 0,
+            seq: 0,
+            color,
+            depth_m: depth,
+            intrinsics: Intrinsics::new(60.0, 60.0, w as f64 / 2.0, h as f64 / 2.0),
+        }
+    }
+
+    #[test]
+    fn save_then_load_gives_identical_outputs_at_input_resolution() {
+        // Proves the file keeps every parameter and the shape (bit-identical outputs),
+        // and that masks come back at the input's own (non-multiple-of-32) size.
+        let cfg = RtnConfig {
+            width_multiplier: 0.125,
+            input_width: 64,
+            input_height: 64,
+        };
+        let model = RtnModel::new(Rtn::new(cfg, 9).unwrap());
+        let dir = std::env::temp_dir().join(format!("rtn-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("m.safetensors");
+        model.save(&path).unwrap();
+        let loaded = RtnModel::load(&path).unwrap();
+        std::fs::remove_file(&path).ok();
+        assert_eq!(loaded.config(), model.config());
+        let (f0, f1) = (frame(50, 37, 10), frame(50, 37, 200));
+        let a = model.infer(&f0, &f1).unwrap();
+        let b = loaded.infer(&f0, &f1).unwrap();
+        assert_eq!(a, b);
+        assert_eq!((a.rigidity0.width, a.rigidity0.height), (50, 37));
+        assert_eq!((a.rigidity1.width, a.rigidity1.height), (50, 37));
+        assert!(a
+            .cam1_from_cam0
+            .translation
+            .vector
+            .iter()
+            .all(|v| v.is_finite()));
+        // Mismatched frames are an error, not a panic.
+        assert!(model.infer(&f0, &frame(20, 20, 0)).is_err());
+    }
+
+    #[test]
+    fn resampled_mask_follows_the_margin_sign() {
+        // Proves the map back to input resolution: a left-negative / right-positive
+        // margin gives a mask that is 0 on the left half and 255 on the right half.
+        let margin: Vec<f32> = (0..4 * 2)
+            .map(|i| if i % 4 < 2 { -1.0 } else { 1.0 })
+            .collect();
+        let m = resample_mask(&margin, 4, 2, 8, 4);
+        for y in 0..4 {
+            assert_eq!(m.row(y), &[0, 0, 0, 0, 255, 255, 255, 255]);
+        }
+    }
+}
