@@ -4,6 +4,8 @@
 //! pass that every command runs, and prints MB/s and peak RSS (VmHWM, reset after
 //! writing). Run: `cargo bench --bench read_log [-- --size-mb N --compression zstd]`.
 
+mod support;
+
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -23,19 +25,6 @@ fn peak_rss_mb() -> f64 {
             })
         })
         .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
-/// CPU time of this thread, seconds (Linux schedstat); reading is single-threaded, so
-/// MB per CPU-second is the throughput an unshared core would give.
-fn cpu_s() -> f64 {
-    std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()
-        .and_then(|s| {
-            s.split_whitespace()
-                .next()
-                .and_then(|v| v.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |ns| ns * 1e-9)
 }
 
 fn main() {
@@ -104,13 +93,13 @@ fn main() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
     let base = peak_rss_mb();
 
-    let (t0, c0) = (Instant::now(), cpu_s());
+    let (t0, c0) = (Instant::now(), support::thread_cpu_s());
     let reader = LogReader::open(&path).unwrap();
     let s = scan(&reader, |_| {}).unwrap();
     let scan_s = t0.elapsed().as_secs_f64();
-    let scan_cpu = cpu_s() - c0;
+    let scan_cpu = support::thread_cpu_s() - c0;
     let streams = s.rgbd_streams(&path, &RgbdOptions::default()).unwrap();
-    let (t1, c1) = (Instant::now(), cpu_s());
+    let (t1, c1) = (Instant::now(), support::thread_cpu_s());
     let mut n = 0usize;
     let mut checksum = 0f64;
     for f in RgbdReader::new(&reader, &streams).unwrap() {
@@ -119,7 +108,7 @@ fn main() {
         n += 1;
     }
     let decode_s = t1.elapsed().as_secs_f64();
-    let decode_cpu = cpu_s() - c1;
+    let decode_cpu = support::thread_cpu_s() - c1;
     println!("file: {} ({file_mb:.0} MB, {compression:?} chunks, {n} RGB-D frames, checksum {checksum:.1})", path.display());
     println!(
         "header pass: {scan_s:.2} s = {:.0} MB/s wall, {:.0} MB/CPU-s",

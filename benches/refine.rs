@@ -3,6 +3,8 @@
 //! preset low) gives ~10 000 sampled points; the refinement runs in a one-thread rayon
 //! pool. Run: `cargo bench --bench refine`.
 
+mod support;
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use rigidflow::camera::Se3;
 use rigidflow::refine::gauss_newton::{solve_gated, Observation, SolverSettings};
@@ -78,26 +80,9 @@ fn bench(c: &mut Criterion) {
         })
         .expect("solve");
     eprintln!("10 000 points: {} iterations", sol.iterations);
-    // CPU time of the whole process per solve (all threads, from schedstat): what one
-    // unshared core would take, whatever else the machine runs.
-    let cpu_s = || -> f64 {
-        std::fs::read_dir("/proc/self/task")
-            .map(|tasks| {
-                tasks
-                    .filter_map(Result::ok)
-                    .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
-                    .filter_map(|s| {
-                        s.split_whitespace()
-                            .next()
-                            .and_then(|v| v.parse::<f64>().ok())
-                    })
-                    .sum::<f64>()
-                    * 1e-9
-            })
-            .unwrap_or(f64::NAN)
-    };
+    // CPU time of the whole process per solve: what one unshared core would take.
     let runs = 200;
-    let c0 = cpu_s();
+    let c0 = support::process_cpu_s();
     for _ in 0..runs {
         std::hint::black_box(pool.install(|| {
             solve_gated(
@@ -113,7 +98,7 @@ fn bench(c: &mut Criterion) {
     }
     eprintln!(
         "gauss-newton 10000 points: {:.3} ms CPU time per solve (one core)",
-        (cpu_s() - c0) / runs as f64 * 1e3
+        (support::process_cpu_s() - c0) / runs as f64 * 1e3
     );
     c.bench_function("gauss-newton 10000 points (one core)", |b| {
         b.iter(|| {

@@ -5,21 +5,11 @@
 //! machine does not distort them; wall-clock frames/s are printed beside them.
 //! Run: `cargo bench --bench synth [-- --frames 60 --seeds 20]`.
 
+mod support;
+
 use std::time::Instant;
 
 use rigidflow::synth::{non_rigid_ratio, SynthConfig, SynthPreset, SynthSequence};
-
-/// CPU time of this thread, seconds (Linux schedstat).
-fn cpu_s() -> f64 {
-    std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()
-        .and_then(|s| {
-            s.split_whitespace()
-                .next()
-                .and_then(|v| v.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |ns| ns * 1e-9)
-}
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -43,9 +33,9 @@ fn main() {
                 let (mut cpu_fps, mut wall_fps) = (Vec::new(), Vec::new());
                 for seed in 0..3 {
                     let seq = SynthSequence::new(&SynthConfig::new(preset, seed, frames).with_size(w, h)).expect("scene");
-                    let (c0, t0) = (cpu_s(), Instant::now());
+                    let (c0, t0) = (support::thread_cpu_s(), Instant::now());
                     let n = seq.iter().map(std::hint::black_box).count();
-                    cpu_fps.push(n as f64 / (cpu_s() - c0));
+                    cpu_fps.push(n as f64 / (support::thread_cpu_s() - c0));
                     wall_fps.push(n as f64 / t0.elapsed().as_secs_f64());
                 }
                 let med = |v: &mut Vec<f64>| {

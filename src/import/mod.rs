@@ -189,18 +189,7 @@ pub fn load_color(path: &Path) -> Result<ColorImage, ImportError> {
         path: path.to_path_buf(),
         detail: e.to_string(),
     })?;
-    let rgb = img.into_rgb8();
-    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let data = rgb
-        .into_raw()
-        .chunks_exact(3)
-        .map(|p| [p[0], p[1], p[2]])
-        .collect();
-    Ok(Plane {
-        width: w,
-        height: h,
-        data,
-    })
+    Ok(crate::log::image::color_from_dynamic(img))
 }
 
 /// Loads a depth file in metres (invalid = 0).

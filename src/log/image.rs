@@ -210,20 +210,20 @@ fn decode_compressed(
     })
 }
 
-/// Decodes a JPEG or PNG `CompressedImage` as colour.
-pub fn decode_compressed_color(msg: &CompressedImage) -> Result<ColorImage, ImageDecodeError> {
-    let rgb = decode_compressed(msg, &msg.data)?.into_rgb8();
+/// An 8-bit RGB plane from a decoded image of any colour type.
+pub fn color_from_dynamic(img: image::DynamicImage) -> ColorImage {
+    let rgb = img.into_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let data = rgb
-        .into_raw()
-        .chunks_exact(3)
-        .map(|p| [p[0], p[1], p[2]])
-        .collect();
-    Ok(Plane {
+    Plane {
         width: w,
         height: h,
-        data,
-    })
+        data: bytemuck::cast_slice::<u8, [u8; 3]>(rgb.as_raw()).to_vec(),
+    }
+}
+
+/// Decodes a JPEG or PNG `CompressedImage` as colour.
+pub fn decode_compressed_color(msg: &CompressedImage) -> Result<ColorImage, ImageDecodeError> {
+    Ok(color_from_dynamic(decode_compressed(msg, &msg.data)?))
 }
 
 /// Decodes a 16-bit PNG `CompressedImage` as depth in millimetres. The

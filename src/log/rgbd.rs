@@ -213,6 +213,7 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
         });
         let is_cdr = channel.message_encoding == "cdr";
         let topic = channel.topic.as_str();
+        let mut image_stamp = None;
         match schema_name.as_str() {
             schema::IMAGE if is_cdr => {
                 let m: ros::Image =
@@ -222,17 +223,7 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
                     entry.image_size = Some((m.width, m.height));
                     entry.image_kind = Some(img::kind_of_encoding(&m.encoding));
                 }
-                let stamp_ns = m.header.stamp.to_ns().ok_or_else(|| {
-                    msg_err(path, topic, index, "negative or malformed header stamp")
-                })?;
-                image_stamps
-                    .entry(topic.to_string())
-                    .or_default()
-                    .push(StampedRef {
-                        stamp_ns,
-                        ordinal,
-                        index_on_topic: index,
-                    });
+                image_stamp = Some(m.header.stamp);
             }
             schema::COMPRESSED_IMAGE if is_cdr => {
                 let m: ros::CompressedImage =
@@ -249,17 +240,7 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
                     });
                     entry.image_encoding = Some(format);
                 }
-                let stamp_ns = m.header.stamp.to_ns().ok_or_else(|| {
-                    msg_err(path, topic, index, "negative or malformed header stamp")
-                })?;
-                image_stamps
-                    .entry(topic.to_string())
-                    .or_default()
-                    .push(StampedRef {
-                        stamp_ns,
-                        ordinal,
-                        index_on_topic: index,
-                    });
+                image_stamp = Some(m.header.stamp);
             }
             schema::CAMERA_INFO if is_cdr => {
                 let m: ros::CameraInfo =
@@ -292,6 +273,19 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
                 }
             }
             _ => {}
+        }
+        if let Some(stamp) = image_stamp {
+            let stamp_ns = stamp
+                .to_ns()
+                .ok_or_else(|| msg_err(path, topic, index, "negative or malformed header stamp"))?;
+            image_stamps
+                .entry(topic.to_string())
+                .or_default()
+                .push(StampedRef {
+                    stamp_ns,
+                    ordinal,
+                    index_on_topic: index,
+                });
         }
         ordinal += 1;
     }
