@@ -103,8 +103,13 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                 })?;
                 let (r0, r1, init) = match (args.rigidity, &model) {
                     (RigidityArg::Gt, _) => (
-                        Some(take_mask(&mut aux, topics::GT_RIGIDITY, &f0)?),
-                        Some(take_mask(&mut aux, topics::GT_RIGIDITY, &frame)?),
+                        Some(
+                            take_mask(&mut aux, topics::GT_RIGIDITY, &f0)?
+                                .ok_or_else(|| missing(topics::GT_RIGIDITY, &f0))?,
+                        ),
+                        // Frame t+1's mask refines the test at the flow target; a log
+                        // with masks only for pair starts still works without it.
+                        take_mask(&mut aux, topics::GT_RIGIDITY, &frame)?,
                         Se3::identity(),
                     ),
                     (RigidityArg::Rtn, Some(model)) => {
@@ -257,14 +262,15 @@ fn check_size<T>(
     Ok(())
 }
 
-fn take_mask(aux: &mut AuxReader, topic: &str, frame: &RgbdFrame) -> anyhow::Result<Mask> {
+/// The mask of `topic` at the frame's stamp; `Ok(None)` when the topic has none there.
+fn take_mask(aux: &mut AuxReader, topic: &str, frame: &RgbdFrame) -> anyhow::Result<Option<Mask>> {
     match aux.take(topic, frame.stamp_ns)? {
         Some(AuxMessage::Mask(m)) => {
             check_size(topic, &m, frame)?;
-            Ok(m)
+            Ok(Some(m))
         }
         Some(_) => anyhow::bail!("{topic} is not a mono8 image"),
-        None => Err(missing(topic, frame)),
+        None => Ok(None),
     }
 }
 
