@@ -37,16 +37,13 @@ fn check_size<T>(
     plane: &Plane<T>,
     expected: (usize, usize),
 ) -> Result<(), EvalError> {
-    let found = (plane.width, plane.height);
-    if found == expected && plane.data.len() == found.0 * found.1 {
-        Ok(())
-    } else {
-        Err(EvalError::SizeMismatch {
+    plane
+        .check_size(expected)
+        .map_err(|found| EvalError::SizeMismatch {
             what,
             expected,
             found,
         })
-    }
 }
 
 /// Average end-point error of a flow field against ground truth.

@@ -60,6 +60,17 @@ impl<T> Plane<T> {
         self.data.is_empty()
     }
 
+    /// `Ok` when the plane is `expected` = `(width, height)` and holds that many pixels;
+    /// otherwise the `(width, height)` it declares, for the caller's size error.
+    pub fn check_size(&self, expected: (usize, usize)) -> Result<(), (usize, usize)> {
+        let found = (self.width, self.height);
+        if found == expected && self.data.len() == found.0 * found.1 {
+            Ok(())
+        } else {
+            Err(found)
+        }
+    }
+
     /// Row `y` as a slice.
     pub fn row(&self, y: usize) -> &[T] {
         &self.data[y * self.width..(y + 1) * self.width]

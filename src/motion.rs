@@ -70,16 +70,13 @@ fn check_size<T>(
     plane: &Plane<T>,
     expected: (usize, usize),
 ) -> Result<(), MotionError> {
-    let found = (plane.width, plane.height);
-    if found == expected && plane.data.len() == found.0 * found.1 {
-        Ok(())
-    } else {
-        Err(MotionError::SizeMismatch {
+    plane
+        .check_size(expected)
+        .map_err(|found| MotionError::SizeMismatch {
             what,
             expected,
             found,
         })
-    }
 }
 
 fn check_intrinsics(intrinsics: &Intrinsics) -> Result<(), MotionError> {

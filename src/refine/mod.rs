@@ -186,16 +186,13 @@ fn check_size<T>(
     plane: &Plane<T>,
     expected: (usize, usize),
 ) -> Result<(), RefineError> {
-    let found = (plane.width, plane.height);
-    if found == expected && plane.data.len() == found.0 * found.1 {
-        Ok(())
-    } else {
-        Err(RefineError::SizeMismatch {
+    plane
+        .check_size(expected)
+        .map_err(|found| RefineError::SizeMismatch {
             what,
             expected,
             found,
         })
-    }
 }
 
 /// The refined camera motion and what it was computed from.
