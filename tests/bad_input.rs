@@ -7,17 +7,12 @@ use std::path::Path;
 
 fn imported_tum(dir: &Path, compression: &str) -> std::path::PathBuf {
     let out = dir.join(format!("tum-{compression}.mcap"));
-    let tum = shared_data("tum-fr1-static");
-    let run = rigidflow(&[
-        "import",
+    import_ok(
         "tum",
-        tum.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--compression",
-        compression,
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+        "tum-fr1-static",
+        &out,
+        &["--compression", compression],
+    );
     out
 }
 

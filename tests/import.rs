@@ -30,14 +30,7 @@ fn tum_import_round_trips_through_the_python_reader() {
     let dir = tmp();
     let out = dir.path().join("tum.mcap");
     let tum = shared_data("tum-fr1-static");
-    let run = rigidflow(&[
-        "import",
-        "tum",
-        tum.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    import_ok("tum", "tum-fr1-static", &out, &[]);
     let py = dir.path().join("py");
     let summary = read_with_python(&out, &py);
     assert_eq!(summary["profile"], "ros2");
@@ -97,18 +90,10 @@ fn tum_import_round_trips_through_the_python_reader() {
 #[test]
 fn import_is_deterministic() {
     let dir = tmp();
-    let tum = shared_data("tum-fr1-static");
     let mut files = Vec::new();
     for name in ["a.mcap", "b.mcap"] {
         let out = dir.path().join(name);
-        let run = rigidflow(&[
-            "import",
-            "tum",
-            tum.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ]);
-        assert_eq!(run.code, 0, "{}", run.stderr);
+        import_ok("tum", "tum-fr1-static", &out, &[]);
         files.push(std::fs::read(out).unwrap());
     }
     assert!(files[0] == files[1], "two imports differ");
@@ -121,14 +106,7 @@ fn redwood_import_carries_the_trajectory() {
     let dir = tmp();
     let out = dir.path().join("rw.mcap");
     let rw = shared_data("redwood-static");
-    let run = rigidflow(&[
-        "import",
-        "redwood",
-        rw.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    let run = import_ok("redwood", "redwood-static", &out, &[]);
     assert!(run.stdout.contains("5 poses"), "{}", run.stdout);
     let py = dir.path().join("py");
     let summary = read_with_python(&out, &py);

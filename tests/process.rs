@@ -207,15 +207,7 @@ fn redwood_camera_motion_matches_the_trajectory() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("rw.mcap");
     let out = dir.path().join("rw-out.mcap");
-    let rw = shared_data("redwood-static");
-    let run = rigidflow(&[
-        "import",
-        "redwood",
-        rw.to_str().unwrap(),
-        "-o",
-        log.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    import_ok("redwood", "redwood-static", &log, &[]);
     process(&log, &out, &["--flow", "dis", "--rigidity", "none"]);
     let reader = LogReader::open(&log).unwrap();
     let poses = scan(&reader, |_| {}).unwrap().transforms;

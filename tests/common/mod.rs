@@ -92,3 +92,19 @@ pub fn py_messages<'a>(summary: &'a serde_json::Value, topic: &str) -> &'a Vec<s
         .as_array()
         .unwrap_or_else(|| panic!("Python reader found no topic {topic}"))
 }
+
+/// Runs `rigidflow import FORMAT ../shared/data/DATASET -o OUT EXTRA...` and fails the
+/// test unless it succeeds.
+pub fn import_ok(format: &str, dataset: &str, out: &Path, extra: &[&str]) -> Run {
+    let dir = shared_data(dataset);
+    let args = [
+        "import",
+        format,
+        dir.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    let run = rigidflow(&[&args[..], extra].concat());
+    assert_eq!(run.code, 0, "import {format} {dataset}: {}", run.stderr);
+    run
+}
