@@ -1,48 +1,258 @@
 //! `rigidflow train`: trains the Rigidity-Transform Network (paper section 4.1) on
-//! synthetic pairs that `synth` renders in memory, and writes the model as safetensors.
+//! synthetic pairs that `synth` renders in memory, with the paper's augmentation,
+//! periodic validation, resumable checkpoints and a device choice, and writes the model
+//! as safetensors.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::TrainArgs;
-use crate::rtn::{train, RtnConfig, TrainConfig};
+use crate::rtn::{
+    load_checkpoint, train_with, RtnConfig, TrainConfig, TrainEvent, TrainOptions, ValidationReport,
+};
+
+/// Steps of a fresh run when `--steps` is not given.
+const DEFAULT_STEPS: usize = 1200;
+
+/// The checkpoint folder: `--checkpoint-dir`, else the output with extension `.ckpt`.
+fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
+    args.checkpoint_dir
+        .clone()
+        .unwrap_or_else(|| args.output.with_extension("ckpt"))
+}
+
+/// Appends a validation report to `dir/validation.csv` (header when new).
+fn append_validation(dir: &Path, report: &ValidationReport) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join("validation.csv");
+    let new = !path.exists();
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    if new {
+        writeln!(f, "{}", ValidationReport::CSV_HEADER)?;
+    }
+    writeln!(f, "{}", report.csv_row()).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
 
 /// Runs `train`.
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
-    let cfg = TrainConfig {
-        rtn: RtnConfig {
-            width_multiplier: args.width_multiplier,
-            input_width: args.input_width,
-            input_height: args.input_height,
+    let resume = match &args.resume {
+        Some(path) => Some(
+            load_checkpoint(path)
+                .with_context(|| format!("reading checkpoint {}", path.display()))?,
+        ),
+        None => None,
+    };
+    let cfg = match &resume {
+        Some(state) => state
+            .config
+            .with_steps(args.steps.unwrap_or(state.config.steps)),
+        None => TrainConfig {
+            rtn: RtnConfig {
+                width_multiplier: args.width_multiplier,
+                input_width: args.input_width,
+                input_height: args.input_height,
+            },
+            steps: args.steps.unwrap_or(DEFAULT_STEPS),
+            batch: args.batch,
+            lr: args.lr,
+            seed: args.seed,
+            pairs: args.pairs,
+            static_camera_fraction: args.static_camera_fraction,
+            frame_intervals: args.frame_intervals.clone(),
+            identical_view_fraction: args.identical_view_fraction,
+            ..TrainConfig::default()
         },
-        steps: args.steps,
-        batch: args.batch,
-        lr: args.lr,
-        seed: args.seed,
-        pairs: args.pairs,
-        ..TrainConfig::default()
     };
     cfg.rtn.validate().context("network shape")?;
-    if let Some(dir) = args.output.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let device = args.device.open().context("--device")?;
+    let dir = checkpoint_dir(args);
+    let opts = TrainOptions {
+        device,
+        checkpoint_dir: Some(dir.clone()),
+        checkpoint_every: args.checkpoint_every,
+        keep_checkpoints: args.keep_checkpoints,
+        validate_every: args.validate_every,
+        validation_pairs: args.validation_pairs,
+        restart_lr: args.restart_lr,
+    };
+    if let Some(parent) = args.output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
     }
-    let bar = super::progress_bar(args.steps as u64, "training");
-    let started = std::time::Instant::now();
-    let model = train(&cfg, |step, loss| {
-        bar.set_position(step as u64);
-        bar.set_message(format!("loss {loss:.4}"));
+    if let Some(state) = &resume {
+        eprintln!(
+            "resuming at step {} of {} from {} (settings of the checkpoint)",
+            state.step,
+            cfg.steps,
+            args.resume.as_deref().unwrap_or(Path::new("")).display()
+        );
+    }
+
+    let bar = super::progress_bar(cfg.steps as u64, "training");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} training [{bar:30}] {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!(
+        "rendering {} training + {} validation pairs",
+        cfg.pairs, args.validation_pairs
+    ));
+    bar.enable_steady_tick(std::time::Duration::from_millis(250));
+    let started = Instant::now();
+    let mut clock = (Instant::now(), 0usize);
+    let mut ema: Option<f32> = resume.as_ref().and_then(|s| s.ema_loss);
+    let mut log_error: Option<anyhow::Error> = None;
+    let model = train_with(&cfg, &opts, resume, |event| match event {
+        TrainEvent::Started {
+            first_step,
+            total_steps,
+            ..
+        } => {
+            bar.set_length(total_steps as u64);
+            bar.set_position(first_step as u64);
+            clock = (Instant::now(), first_step);
+        }
+        TrainEvent::Step { step, loss, lr } => {
+            let e = ema.map_or(loss, |e| 0.98 * e + 0.02 * loss);
+            ema = Some(e);
+            let done = step + 1;
+            let elapsed = clock.0.elapsed().as_secs_f64().max(1e-9);
+            let steps_per_s = (done - clock.1) as f64 / elapsed;
+            let eta_s = (cfg.steps - done) as f64 / steps_per_s.max(1e-9);
+            bar.set_position(done as u64);
+            bar.set_message(format!(
+                "loss {e:.3} (ema; last {loss:.3}) · lr {lr:.1e} · {:.2} pairs/s · eta {}",
+                steps_per_s * cfg.batch as f64,
+                indicatif::HumanDuration(std::time::Duration::from_secs_f64(eta_s))
+            ));
+        }
+        TrainEvent::Validated(report) => {
+            bar.suspend(|| eprintln!("{}", report.summary()));
+            if let Err(e) = append_validation(&dir, report) {
+                log_error.get_or_insert(e);
+            }
+        }
+        TrainEvent::Checkpointed(path) => {
+            bar.suspend(|| eprintln!("checkpoint {}", path.display()));
+        }
     })
     .context("training the RTN")?;
     bar.finish_and_clear();
+    if let Some(e) = log_error {
+        return Err(e.context("writing the validation log"));
+    }
     model
         .save(&args.output)
         .with_context(|| format!("writing {}", args.output.display()))?;
     println!(
-        "wrote {} ({} steps of {} pairs in {:.0} s)",
+        "wrote {} ({} steps of {} pairs in {:.0} s; checkpoints in {})",
         args.output.display(),
-        args.steps,
-        args.batch,
-        started.elapsed().as_secs_f64()
+        cfg.steps,
+        cfg.batch,
+        started.elapsed().as_secs_f64(),
+        dir.display()
     );
     Ok(Outcome::Complete)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    /// `TrainArgs` as a parser of its own.
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: TrainArgs,
+    }
+
+    fn args(out: &Path, extra: &[&str]) -> TrainArgs {
+        let mut argv = vec![
+            "train",
+            "-o",
+            out.to_str().unwrap(),
+            "--batch",
+            "2",
+            "--pairs",
+            "3",
+            "--width-multiplier",
+            "0.125",
+            "--input-width",
+            "32",
+            "--input-height",
+            "32",
+            "--validation-pairs",
+            "2",
+        ];
+        argv.extend_from_slice(extra);
+        Cli::try_parse_from(argv).unwrap().args
+    }
+
+    #[test]
+    fn train_writes_checkpoints_and_a_validation_log_and_resumes() {
+        // Proves the command's wiring: checkpoints every step (2 kept), validation rows
+        // per --validate-every and at the end, and --resume of the folder continuing to
+        // a larger total (one more checkpoint, one more validation row).
+        let dir = std::env::temp_dir().join(format!("rtn-cmd-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        let out = dir.join("m.safetensors");
+        let a = args(
+            &out,
+            &[
+                "--steps",
+                "3",
+                "--checkpoint-every",
+                "1",
+                "--keep-checkpoints",
+                "2",
+                "--validate-every",
+                "2",
+            ],
+        );
+        run(&a).unwrap();
+        let ckpt = dir.join("m.ckpt");
+        let steps: Vec<usize> = crate::rtn::checkpoint::checkpoints_in(&ckpt)
+            .unwrap()
+            .into_iter()
+            .map(|(s, _)| s)
+            .collect();
+        assert_eq!(steps, vec![2, 3]);
+        let log = std::fs::read_to_string(ckpt.join("validation.csv")).unwrap();
+        let rows: Vec<&str> = log.lines().collect();
+        assert_eq!(rows[0], ValidationReport::CSV_HEADER);
+        assert_eq!(rows.len(), 3, "{log}"); // header, steps 2 and 3
+        assert!(rows[2].starts_with("3,2,"));
+        let b = args(&out, &["--resume", ckpt.to_str().unwrap(), "--steps", "4"]);
+        run(&b).unwrap();
+        let log = std::fs::read_to_string(ckpt.join("validation.csv")).unwrap();
+        assert!(log.lines().last().unwrap().starts_with("4,2,"), "{log}");
+        assert!(out.exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn cuda_without_the_feature_is_a_clear_error() {
+        // Proves `--device cuda` in a CPU-only build fails before any work with the
+        // rebuild hint, and that a bad device name is a parse error.
+        if candle_core::utils::cuda_is_available() {
+            return;
+        }
+        let dir = std::env::temp_dir().join(format!("rtn-cmd-cuda-{}", std::process::id()));
+        let a = args(&dir.join("m.safetensors"), &["--device", "cuda"]);
+        let e = format!("{:#}", run(&a).unwrap_err());
+        assert!(e.contains("--features cuda"), "{e}");
+        assert!(!dir.exists());
+        assert!(Cli::try_parse_from(["train", "--device", "tpu"]).is_err());
+    }
 }

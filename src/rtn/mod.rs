@@ -12,19 +12,30 @@
 //! - [`network`]: the layers, seeded He initialisation and the forward pass;
 //! - [`model`]: the inference API (both directions, masks at input resolution) and
 //!   safetensors I/O;
-//! - [`train`]: the paper's losses and Adam training on in-memory synthetic pairs.
+//! - [`train`]: the paper's losses and Adam training on in-memory synthetic pairs;
+//! - [`adam`], [`augment`], [`checkpoint`], [`validate`], [`device`]: the training run's
+//!   optimiser (with inspectable state), the paper's data augmentation, resumable
+//!   checkpoints, periodic validation, and the candle device choice.
 
+pub mod adam;
+pub mod augment;
+pub mod checkpoint;
+pub mod device;
 pub mod encode;
 pub mod euler;
 pub mod model;
 pub mod network;
 pub mod train;
+pub mod validate;
 
+pub use checkpoint::{load_checkpoint, TrainState};
+pub use device::DeviceSpec;
 pub use encode::{encode_input, EncodedPair};
 pub use euler::{euler_from_rotation, pose_from_vector, rotation_from_euler, vector_from_pose};
 pub use model::{RtnModel, RtnOutput};
 pub use network::Rtn;
-pub use train::{train, TrainConfig};
+pub use train::{train, train_with, TrainConfig, TrainEvent, TrainOptions};
+pub use validate::ValidationReport;
 
 use thiserror::Error;
 
@@ -105,4 +116,15 @@ pub enum RtnError {
     /// Training diverged (a non-finite loss).
     #[error("training diverged at step {0} (non-finite loss)")]
     Diverged(usize),
+    /// The requested device does not exist or this build cannot use it.
+    #[error("device unavailable: {0}")]
+    DeviceUnavailable(String),
+    /// A checkpoint could not be written, read or does not fit the run.
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The checkpoint file or folder.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
 }

@@ -55,6 +55,11 @@ impl RtnModel {
         self.net.config()
     }
 
+    /// The model with its network on `device` (inference there; CPU by default).
+    pub fn to_device(self, device: &Device) -> Result<Self, RtnError> {
+        Ok(Self::new(self.net.to_device(device)?))
+    }
+
     /// Reads a model file written by [`RtnModel::save`].
     pub fn load(path: impl AsRef<Path>) -> Result<Self, RtnError> {
         let tensors = candle_core::safetensors::load(path.as_ref(), &Device::Cpu)?;
@@ -86,7 +91,10 @@ impl RtnModel {
 
     /// Writes the model as safetensors (parameters, running statistics, shape).
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), RtnError> {
-        let mut tensors = self.net.tensors()?;
+        let mut tensors = BTreeMap::new();
+        for (name, t) in self.net.tensors()? {
+            tensors.insert(name, t.to_device(&Device::Cpu)?);
+        }
         let c = self.net.config();
         tensors.insert(
             CONFIG_TENSOR.to_string(),
@@ -118,7 +126,7 @@ impl RtnModel {
         let e0 = encode_frame(&frame0.color, &frame0.depth_m, &frame0.intrinsics, nw, nh)?;
         let e1 = encode_frame(&frame1.color, &frame1.depth_m, &frame1.intrinsics, nw, nh)?;
         // Batch of two: row 0 is t → t+1, row 1 is t+1 → t.
-        let input = stack_pairs(&[(&e0, &e1), (&e1, &e0)])?;
+        let input = stack_pairs(&[(&e0, &e1), (&e1, &e0)])?.to_device(&self.net.device())?;
         let (pose, logits) = self.net.forward(&input, false)?;
         let pose: Vec<Vec<f32>> = pose.to_vec2()?;
         let Some([tx, ty, tz, a, b, g]) = pose.first().and_then(|v| v.get(..6)) else {

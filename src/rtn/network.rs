@@ -228,6 +228,33 @@ impl Rtn {
             .collect()
     }
 
+    /// The trainable variables with their names, in name order (what an optimiser's
+    /// state is keyed by).
+    pub fn named_trainable_vars(&self) -> Vec<(String, Var)> {
+        self.vars
+            .iter()
+            .filter(|(n, _)| !is_running_stat(n))
+            .map(|(n, v)| (n.clone(), v.clone()))
+            .collect()
+    }
+
+    /// The device the parameters live on.
+    pub fn device(&self) -> Device {
+        self.vars
+            .values()
+            .next()
+            .map_or(Device::Cpu, |v| v.device().clone())
+    }
+
+    /// A copy of the network with every tensor on `device` (values unchanged).
+    pub fn to_device(&self, device: &Device) -> Result<Self, RtnError> {
+        let mut moved = BTreeMap::new();
+        for (n, v) in &self.vars {
+            moved.insert(n.clone(), v.as_tensor().to_device(device)?);
+        }
+        Self::from_tensors(self.config, moved)
+    }
+
     /// Copies of every tensor (parameters and running statistics) by name.
     pub fn tensors(&self) -> Result<BTreeMap<String, Tensor>, RtnError> {
         let mut out = BTreeMap::new();

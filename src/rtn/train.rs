@@ -2,42 +2,53 @@
 //!
 //! - data: [`crate::synth::training_pairs`]-style independent pairs of the given presets
 //!   (cycled by index), rendered at the network size in parallel with rayon, with
-//!   `static_camera_fraction` (paper: 20 % of pairs with an identical camera and a fully
-//!   rigid background target); each example is used in both directions (t → t+1 with
-//!   `gt.rigidity`, t+1 → t with the inverse pose and `gt.rigidity_backward`), as the
-//!   inference runs both;
+//!   `static_camera_fraction` (camera pauses while the movers go on), the paper's frame
+//!   intervals (keyframes 1, 2, 5: larger motions) and identical views (20 % of the
+//!   examples: one frame twice, all-rigid target, identity pose; see [`super::augment`]);
+//!   each example is used in both directions (t → t+1 with `gt.rigidity`, t+1 → t with
+//!   the inverse pose and `gt.rigidity_backward`), as the inference runs both;
 //! - loss: `L = w_p · L_p + L_r` with `L_p = ρ(t − t*) + w_Θ ρ(Θ − Θ*)` (eq. 6, Huber ρ
 //!   with δ = 1, w_Θ = 100, summed over components, mean over the batch) and `L_r` the
 //!   two-class cross-entropy summed over the five scales, each scale class-balanced
 //!   (weights inversely proportional to the class frequency in the batch) with its
 //!   target the majority label of the block it covers;
-//! - Adam (β1 0.9, β2 0.999, no weight decay) with a cosine learning-rate decay to 5 %
-//!   of `lr`; epochs are seeded permutations of the examples.
+//! - Adam (β1 0.9, β2 0.999, no weight decay, [`super::adam`]) with a cosine
+//!   learning-rate decay to 5 % of `lr` ([`LrSchedule`]); epochs are seeded
+//!   permutations of the examples;
+//! - every `checkpoint_every` steps a resumable checkpoint ([`super::checkpoint`]) and
+//!   every `validate_every` steps the validation of [`super::validate`].
 //!
-//! Everything random comes from `seed` (initialisation, order, direction), so the same
-//! configuration trains the same model bit for bit.
+//! Everything random comes from `seed` (initialisation, order, direction, identical
+//! views), so the same configuration trains the same model bit for bit, also when the
+//! run is split into a run and its resumption from a checkpoint.
+
+use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
-use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
 use rand::RngExt;
 use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
+use super::adam::Adam;
+use super::augment::{self, PAPER_FRAME_INTERVALS, PAPER_IDENTICAL_VIEW_FRACTION};
+use super::checkpoint::{prune_checkpoints, save_checkpoint, TrainState};
 use super::encode::{encode_frame, stack_pairs, EncodedFrame};
 use super::euler::vector_from_pose;
 use super::model::RtnModel;
 use super::network::Rtn;
+use super::validate::{evaluate, validation_set, ValidationReport};
 use super::{RtnConfig, RtnError, RIGID_CLASS, SCALES};
+use crate::camera::Se3;
 use crate::frame::Mask;
 use crate::synth::{training_pair, SynthConfig, SynthPreset};
 
-/// Everything that determines a training run.
+/// Everything that determines a training run (and so the trained weights).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainConfig {
     /// Network shape (width multiplier and input size; pairs are rendered at that size).
     pub rtn: RtnConfig,
-    /// Optimiser steps.
+    /// Optimiser steps in total (a resumed run continues up to this count).
     pub steps: usize,
     /// Pairs per step.
     pub batch: usize,
@@ -49,7 +60,7 @@ pub struct TrainConfig {
     pub pairs: usize,
     /// Presets cycled over the examples.
     pub presets: Vec<SynthPreset>,
-    /// Fraction of static-camera pairs (paper: 0.2).
+    /// Fraction of pairs where the camera pauses while the movers go on.
     pub static_camera_fraction: f64,
     /// Every other example with the structured-light depth-noise model.
     pub mix_depth_noise: bool,
@@ -59,11 +70,28 @@ pub struct TrainConfig {
     pub rotation_weight: f64,
     /// Probability of using an example backwards (t+1 → t).
     pub backward_probability: f64,
+    /// Frame intervals cycled over the examples (paper: keyframes 1, 2, 5).
+    pub frame_intervals: Vec<usize>,
+    /// Probability of an identical-view example (paper: 0.2).
+    pub identical_view_fraction: f64,
 }
 
 impl Default for TrainConfig {
-    /// The settings of the shipped model (models/README.md).
+    /// The default recipe of `rigidflow train`: the shipped model's settings
+    /// ([`TrainConfig::shipped`]) plus the paper's frame intervals and identical views.
     fn default() -> Self {
+        Self {
+            frame_intervals: PAPER_FRAME_INTERVALS.to_vec(),
+            identical_view_fraction: PAPER_IDENTICAL_VIEW_FRACTION,
+            ..Self::shipped()
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Exactly the settings that trained `models/rtn.safetensors` (models/README.md):
+    /// frame interval 1 only and no identical views.
+    pub fn shipped() -> Self {
         Self {
             rtn: RtnConfig::default(),
             steps: 1200,
@@ -77,20 +105,153 @@ impl Default for TrainConfig {
             pose_weight: 100.0,
             rotation_weight: 100.0,
             backward_probability: 0.5,
+            frame_intervals: vec![1],
+            identical_view_fraction: 0.0,
+        }
+    }
+
+    /// The configuration with `steps` replaced (what a resumed run may change).
+    pub fn with_steps(&self, steps: usize) -> Self {
+        Self {
+            steps,
+            ..self.clone()
+        }
+    }
+}
+
+/// How a run is carried out, without effect on the weights: device, checkpoints and
+/// validation.
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Where the network trains (the result comes back on the CPU).
+    pub device: Device,
+    /// Folder of checkpoints and the validation log; `None`: neither is written.
+    pub checkpoint_dir: Option<PathBuf>,
+    /// A checkpoint every this many steps and at the end (0: only at the end).
+    pub checkpoint_every: usize,
+    /// Checkpoints kept (older ones are deleted; 0 keeps all).
+    pub keep_checkpoints: usize,
+    /// Validation every this many steps and at the end (0: only at the end).
+    pub validate_every: usize,
+    /// Size of the validation set (0: no validation).
+    pub validation_pairs: usize,
+    /// On resuming with a larger `steps` than the checkpoint's run: the learning rate
+    /// the re-planned cosine decay starts from (default: where the old one stood).
+    pub restart_lr: Option<f64>,
+}
+
+impl Default for TrainOptions {
+    /// CPU, no checkpoints, validation of 24 pairs every 100 steps.
+    fn default() -> Self {
+        Self {
+            device: Device::Cpu,
+            checkpoint_dir: None,
+            checkpoint_every: 100,
+            keep_checkpoints: 3,
+            validate_every: 100,
+            validation_pairs: 24,
+            restart_lr: None,
+        }
+    }
+}
+
+/// What a run reports while it goes.
+#[derive(Debug)]
+pub enum TrainEvent<'a> {
+    /// Data and network are ready; steps `first_step..total_steps` follow.
+    Started {
+        /// Steps already done (a resumed run starts after its checkpoint).
+        first_step: usize,
+        /// The run's total steps.
+        total_steps: usize,
+        /// Pairs per step.
+        batch: usize,
+    },
+    /// Step `step` (0-based) is done with this batch loss and learning rate.
+    Step {
+        /// Index of the step.
+        step: usize,
+        /// Total loss of the step's batch.
+        loss: f32,
+        /// Learning rate the step used.
+        lr: f64,
+    },
+    /// The validation after a step.
+    Validated(&'a ValidationReport),
+    /// A checkpoint was written (the `.safetensors` file; `--resume` takes it).
+    Checkpointed(&'a Path),
+}
+
+/// The cosine learning-rate decay: from `start_fraction · peak_lr` at `start_step` to
+/// 5 % of `peak_lr` at `total_steps`. A fresh run has one segment from step 0 at the
+/// peak; a run resumed with more steps re-plans it from the resume step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LrSchedule {
+    /// The configuration's `lr`.
+    pub peak_lr: f64,
+    /// Step where this segment starts.
+    pub start_step: usize,
+    /// Learning rate at `start_step` as a fraction of `peak_lr`.
+    pub start_fraction: f64,
+    /// Step where the decay reaches the floor (the run's total).
+    pub total_steps: usize,
+}
+
+/// Floor of the decay as a fraction of the peak.
+const LR_FLOOR_FRACTION: f64 = 0.05;
+
+impl LrSchedule {
+    /// The schedule of a fresh run.
+    pub fn fresh(cfg: &TrainConfig) -> Self {
+        Self {
+            peak_lr: cfg.lr,
+            start_step: 0,
+            start_fraction: 1.0,
+            total_steps: cfg.steps,
+        }
+    }
+
+    /// The learning rate of step `step`.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        let span = self.total_steps.saturating_sub(self.start_step).max(1);
+        let p = (step.saturating_sub(self.start_step) as f64 / span as f64).min(1.0);
+        // For a fresh run this is the original lr · (0.05 + 0.95 · ½(1 + cos πp)),
+        // rounding included (1 − 0.05 is 0.95 in f64).
+        self.peak_lr
+            * (LR_FLOOR_FRACTION
+                + (self.start_fraction - LR_FLOOR_FRACTION)
+                    * 0.5
+                    * (1.0 + (std::f64::consts::PI * p).cos()))
+    }
+
+    /// The schedule for continuing at `step` up to `total_steps`: unchanged when the
+    /// total is, otherwise a new cosine segment from `restart_lr` (or the current rate).
+    pub fn continued(&self, step: usize, total_steps: usize, restart_lr: Option<f64>) -> Self {
+        if total_steps == self.total_steps {
+            return *self;
+        }
+        let current = self.lr_at(step);
+        Self {
+            peak_lr: self.peak_lr,
+            start_step: step,
+            start_fraction: restart_lr.unwrap_or(current) / self.peak_lr,
+            total_steps,
         }
     }
 }
 
 /// One encoded training example (both frames, both directions' targets).
-struct Example {
-    frame0: EncodedFrame,
-    frame1: EncodedFrame,
+pub(crate) struct Example {
+    pub(crate) frame0: EncodedFrame,
+    pub(crate) frame1: EncodedFrame,
+    /// Ground-truth camera motion of the pair.
+    pub(crate) cam1_from_cam0: Se3,
     /// `[t, Θ]` of cam1_from_cam0 and of its inverse.
     pose_forward: [f64; 6],
     pose_backward: [f64; 6],
     /// Rigid (1) / moving (0) labels at the network size for frame t and t+1.
-    labels0: Vec<u8>,
-    labels1: Vec<u8>,
+    pub(crate) labels0: Vec<u8>,
+    pub(crate) labels1: Vec<u8>,
 }
 
 /// Labels (1 rigid) of a 255-rigid mask at `w × h` by nearest sampling.
@@ -106,7 +267,9 @@ fn labels_at(mask: &Mask, w: usize, h: usize) -> Vec<u8> {
     out
 }
 
-fn make_example(cfg: &TrainConfig, index: usize) -> Result<Example, RtnError> {
+/// The synthetic configuration of example `index` (preset, depth noise and frame
+/// interval cycled in that order) before `training_pair` derives its seed.
+pub(crate) fn example_base(cfg: &TrainConfig, index: usize) -> SynthConfig {
     let (w, h) = (cfg.rtn.input_width, cfg.rtn.input_height);
     let presets = cfg.presets.len().max(1);
     let preset = cfg
@@ -117,11 +280,19 @@ fn make_example(cfg: &TrainConfig, index: usize) -> Result<Example, RtnError> {
     let mut base = SynthConfig::new(preset, cfg.seed, 2).with_size(w, h);
     base.static_camera_fraction = cfg.static_camera_fraction;
     base.depth_noise = cfg.mix_depth_noise && (index / presets) % 2 == 1;
-    let pair = training_pair(&base, index)?;
+    let interval = augment::interval_of(&cfg.frame_intervals, index, 2 * presets);
+    base.fps = augment::keyframe_fps(base.fps, interval);
+    base
+}
+
+pub(crate) fn make_example(cfg: &TrainConfig, index: usize) -> Result<Example, RtnError> {
+    let (w, h) = (cfg.rtn.input_width, cfg.rtn.input_height);
+    let pair = training_pair(&example_base(cfg, index), index)?;
     let k = pair.frame0.intrinsics;
     Ok(Example {
         frame0: encode_frame(&pair.frame0.color, &pair.frame0.depth_m, &k, w, h)?,
         frame1: encode_frame(&pair.frame1.color, &pair.frame1.depth_m, &k, w, h)?,
+        cam1_from_cam0: pair.gt.cam1_from_cam0,
         pose_forward: vector_from_pose(&pair.gt.cam1_from_cam0),
         pose_backward: vector_from_pose(&pair.gt.cam1_from_cam0.inverse()),
         labels0: labels_at(&pair.gt.rigidity, w, h),
@@ -183,12 +354,20 @@ fn balanced_cross_entropy(logits: &Tensor, labels: &[Vec<u8>]) -> Result<Tensor,
             weights[bi * h * w + i] = if v == 1 { w_rigid } else { w_moving };
         }
     }
-    let onehot = Tensor::from_vec(onehot, (b, 2, h, w), &Device::Cpu)?;
-    let weights = Tensor::from_vec(weights, (b, h, w), &Device::Cpu)?;
+    let onehot = Tensor::from_vec(onehot, (b, 2, h, w), logits.device())?;
+    let weights = Tensor::from_vec(weights, (b, h, w), logits.device())?;
     let log_p = candle_nn::ops::log_softmax(logits, 1)?;
     let nll = (log_p * onehot)?.sum(1)?.neg()?;
     let total = weights.sum_all()?.to_scalar::<f32>()?.max(1e-6);
     Ok(((nll * weights)?.sum_all()? / total as f64)?)
+}
+
+/// One batch entry: example index, backwards (t+1 → t), identical views.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Slot {
+    index: usize,
+    backward: bool,
+    identical: bool,
 }
 
 /// The paper's loss of a batch: `(total, pose part, rigidity part)`.
@@ -196,28 +375,36 @@ fn batch_loss(
     net: &Rtn,
     cfg: &TrainConfig,
     examples: &[Example],
-    batch: &[(usize, bool)],
+    batch: &[Slot],
 ) -> Result<(Tensor, f32, f32), RtnError> {
     let (w, h) = (cfg.rtn.input_width, cfg.rtn.input_height);
+    let all_rigid = vec![1u8; w * h];
     let mut frames = Vec::with_capacity(batch.len());
     let mut poses = Vec::with_capacity(batch.len() * 6);
     let mut labels = Vec::with_capacity(batch.len());
-    for &(i, backward) in batch {
+    for slot in batch {
         let e = examples
-            .get(i)
+            .get(slot.index)
             .ok_or_else(|| RtnError::InvalidConfig("batch index out of range".into()))?;
-        if backward {
-            frames.push((&e.frame1, &e.frame0));
-            poses.extend(e.pose_backward.iter().map(|&v| v as f32));
-            labels.push(&e.labels1);
+        let (first, second, pose, label) = if slot.backward {
+            (&e.frame1, &e.frame0, &e.pose_backward, &e.labels1)
         } else {
-            frames.push((&e.frame0, &e.frame1));
-            poses.extend(e.pose_forward.iter().map(|&v| v as f32));
-            labels.push(&e.labels0);
+            (&e.frame0, &e.frame1, &e.pose_forward, &e.labels0)
+        };
+        if slot.identical {
+            // The paper's identical views: the first frame twice, no motion, all rigid.
+            frames.push((first, first));
+            poses.extend([0f32; 6]);
+            labels.push(&all_rigid);
+        } else {
+            frames.push((first, second));
+            poses.extend(pose.iter().map(|&v| v as f32));
+            labels.push(label);
         }
     }
-    let input = stack_pairs(&frames)?;
-    let target = Tensor::from_vec(poses, (batch.len(), 6), &Device::Cpu)?;
+    let device = net.device();
+    let input = stack_pairs(&frames)?.to_device(&device)?;
+    let target = Tensor::from_vec(poses, (batch.len(), 6), &device)?;
     let (pose, logits) = net.forward(&input, true)?;
     let diff = (pose - target)?;
     let pose_loss =
@@ -251,7 +438,7 @@ fn batch_loss(
     ))
 }
 
-fn validate(cfg: &TrainConfig) -> Result<(), RtnError> {
+fn check_config(cfg: &TrainConfig) -> Result<(), RtnError> {
     cfg.rtn.validate()?;
     if cfg.batch == 0 || cfg.pairs == 0 || cfg.presets.is_empty() {
         return Err(RtnError::InvalidConfig(
@@ -263,52 +450,146 @@ fn validate(cfg: &TrainConfig) -> Result<(), RtnError> {
             "lr must be > 0, backward probability in [0, 1]".into(),
         ));
     }
-    Ok(())
+    augment::check(&cfg.frame_intervals, cfg.identical_view_fraction)
 }
 
-/// Trains an RTN from scratch on in-memory synthetic pairs; `progress(step, loss)` is
-/// called after every step with the total loss of that step's batch.
+/// Seed of the batch-order stream (epoch permutations and directions).
+fn order_rng(cfg: &TrainConfig) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x05ee_d0fb_a7c4)
+}
+
+/// The batch of `step`: the next examples of the seeded epoch permutation (a new one
+/// when it runs out), each with a drawn direction and the identical-view draw.
+fn next_batch(
+    cfg: &TrainConfig,
+    step: usize,
+    rng: &mut ChaCha8Rng,
+    order: &mut Vec<usize>,
+) -> Vec<Slot> {
+    let mut batch = Vec::with_capacity(cfg.batch);
+    while batch.len() < cfg.batch {
+        if order.is_empty() {
+            // A new epoch: a seeded Fisher-Yates permutation (popped from the back).
+            *order = (0..cfg.pairs).collect();
+            for i in (1..order.len()).rev() {
+                let j = rng.random_range(0..=i);
+                order.swap(i, j);
+            }
+        }
+        if let Some(index) = order.pop() {
+            let backward = rng.random_bool(cfg.backward_probability);
+            let identical = augment::is_identical_view(
+                cfg.seed,
+                step,
+                batch.len(),
+                cfg.identical_view_fraction,
+            );
+            batch.push(Slot {
+                index,
+                backward,
+                identical,
+            });
+        }
+    }
+    batch
+}
+
+/// Trains an RTN from scratch on in-memory synthetic pairs on the CPU, without
+/// checkpoints or validation; `progress(step, loss)` is called after every step with
+/// the total loss of that step's batch.
 pub fn train(
     cfg: &TrainConfig,
     mut progress: impl FnMut(usize, f32),
 ) -> Result<RtnModel, RtnError> {
-    validate(cfg)?;
+    let opts = TrainOptions {
+        validation_pairs: 0,
+        ..TrainOptions::default()
+    };
+    train_with(cfg, &opts, None, |e| {
+        if let TrainEvent::Step { step, loss, .. } = e {
+            progress(step, loss);
+        }
+    })
+}
+
+/// Trains an RTN (from scratch, or continuing `resume`, whose configuration must equal
+/// `cfg` but for `steps`, the new total) with checkpoints and validation as `opts` asks;
+/// `observe` sees every [`TrainEvent`]. The result is on the CPU.
+pub fn train_with(
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+    resume: Option<TrainState>,
+    mut observe: impl FnMut(TrainEvent<'_>),
+) -> Result<RtnModel, RtnError> {
+    check_config(cfg)?;
+    if let Some(state) = &resume {
+        if state.config.with_steps(0) != cfg.with_steps(0) {
+            return Err(RtnError::InvalidConfig(
+                "the checkpoint was trained with another configuration than this run's \
+                 (only --steps may change on --resume)"
+                    .into(),
+            ));
+        }
+        if cfg.steps < state.step {
+            return Err(RtnError::InvalidConfig(format!(
+                "--steps {} is fewer than the checkpoint's {} steps done (--steps is the total)",
+                cfg.steps, state.step
+            )));
+        }
+    }
+    if let Some(lr) = opts.restart_lr {
+        if !(lr > 0.0 && lr.is_finite()) {
+            return Err(RtnError::InvalidConfig(format!(
+                "restart lr {lr} must be > 0"
+            )));
+        }
+    }
     let examples: Vec<Example> = (0..cfg.pairs)
         .into_par_iter()
         .map(|i| make_example(cfg, i))
         .collect::<Result<_, _>>()?;
-    let net = Rtn::new(cfg.rtn, cfg.seed)?;
-    let mut opt = AdamW::new(
-        net.trainable_vars(),
-        ParamsAdamW {
-            lr: cfg.lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay: 0.0,
-        },
-    )?;
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x05ee_d0fb_a7c4);
+    let validation = validation_set(cfg, opts.validation_pairs)?;
+    let mut rng = order_rng(cfg);
     let mut order: Vec<usize> = Vec::new();
-    for step in 0..cfg.steps {
-        let mut batch = Vec::with_capacity(cfg.batch);
-        while batch.len() < cfg.batch {
-            if order.is_empty() {
-                // A new epoch: a seeded Fisher-Yates permutation (popped from the back).
-                order = (0..cfg.pairs).collect();
-                for i in (1..order.len()).rev() {
-                    let j = rng.random_range(0..=i);
-                    order.swap(i, j);
-                }
+    let (net, mut schedule, first_step, mut ema_loss) = match &resume {
+        None => (
+            Rtn::new(cfg.rtn, cfg.seed)?.to_device(&opts.device)?,
+            LrSchedule::fresh(cfg),
+            0,
+            None,
+        ),
+        Some(state) => {
+            let mut tensors = std::collections::BTreeMap::new();
+            for (name, t) in &state.network {
+                tensors.insert(name.clone(), t.to_device(&opts.device)?);
             }
-            if let Some(i) = order.pop() {
-                let backward = rng.random_bool(cfg.backward_probability);
-                batch.push((i, backward));
-            }
+            rng.set_word_pos(state.order_rng_word_pos);
+            order.clone_from(&state.order_remaining);
+            (
+                Rtn::from_tensors(cfg.rtn, tensors)?,
+                state.schedule,
+                state.step,
+                state.ema_loss,
+            )
         }
-        let progress_frac = step as f64 / cfg.steps.max(1) as f64;
-        let lr =
-            cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * progress_frac).cos()));
+    };
+    if let Some(state) = &resume {
+        schedule = schedule.continued(state.step, cfg.steps, opts.restart_lr);
+    }
+    let mut opt = Adam::new(net.named_trainable_vars(), cfg.lr)?;
+    if let Some(state) = &resume {
+        opt.restore(&state.adam)?;
+    }
+    drop(resume);
+    observe(TrainEvent::Started {
+        first_step,
+        total_steps: cfg.steps,
+        batch: cfg.batch,
+    });
+    let mut last_validated = None;
+    for step in first_step..cfg.steps {
+        let batch = next_batch(cfg, step, &mut rng, &mut order);
+        let lr = schedule.lr_at(step);
         opt.set_learning_rate(lr);
         let (loss, _, _) = batch_loss(&net, cfg, &examples, &batch)?;
         let value = loss.to_scalar::<f32>()?;
@@ -316,9 +597,45 @@ pub fn train(
             return Err(RtnError::Diverged(step));
         }
         opt.backward_step(&loss)?;
-        progress(step, value);
+        ema_loss = Some(ema_loss.map_or(value, |e: f32| 0.98 * e + 0.02 * value));
+        observe(TrainEvent::Step {
+            step,
+            loss: value,
+            lr,
+        });
+        let done = step + 1;
+        let last = done == cfg.steps;
+        if !validation.is_empty()
+            && (last || (opts.validate_every > 0 && done % opts.validate_every == 0))
+        {
+            let report = evaluate(&net, &validation, done)?;
+            last_validated = Some(done);
+            observe(TrainEvent::Validated(&report));
+        }
+        if let Some(dir) = &opts.checkpoint_dir {
+            if last || (opts.checkpoint_every > 0 && done % opts.checkpoint_every == 0) {
+                let state = TrainState {
+                    config: cfg.clone(),
+                    step: done,
+                    network: net.tensors()?,
+                    adam: opt.state()?,
+                    schedule,
+                    order_rng_word_pos: rng.get_word_pos(),
+                    order_remaining: order.clone(),
+                    ema_loss,
+                };
+                let path = save_checkpoint(dir, &state)?;
+                prune_checkpoints(dir, opts.keep_checkpoints)?;
+                observe(TrainEvent::Checkpointed(&path));
+            }
+        }
     }
-    Ok(RtnModel::new(net))
+    // A resumed run with nothing left to do still reports where it stands.
+    if !validation.is_empty() && last_validated.is_none() && first_step == cfg.steps {
+        let report = evaluate(&net, &validation, cfg.steps)?;
+        observe(TrainEvent::Validated(&report));
+    }
+    Ok(RtnModel::new(net.to_device(&Device::Cpu)?))
 }
 
 #[cfg(test)]
@@ -339,8 +656,217 @@ mod tests {
             pairs: 2,
             presets: vec![SynthPreset::High],
             backward_probability: 0.0,
-            ..TrainConfig::default()
+            ..TrainConfig::shipped()
         }
+    }
+
+    /// Final weights of a model, by name.
+    fn weights(model: &RtnModel) -> Vec<(String, Vec<f32>)> {
+        model
+            .network()
+            .tensors()
+            .unwrap()
+            .into_iter()
+            .map(|(n, t)| (n, t.flatten_all().unwrap().to_vec1().unwrap()))
+            .collect()
+    }
+
+    /// A config with all augmentation on, both directions and more pairs than a batch,
+    /// so that a resume crosses an epoch boundary mid-way.
+    fn augmented(steps: usize) -> TrainConfig {
+        TrainConfig {
+            pairs: 5,
+            presets: SynthPreset::ALL.to_vec(),
+            backward_probability: 0.5,
+            frame_intervals: vec![1, 2, 5],
+            identical_view_fraction: 0.3,
+            rtn: RtnConfig {
+                width_multiplier: 0.125,
+                input_width: 32,
+                input_height: 32,
+            },
+            ..tiny(steps)
+        }
+    }
+
+    #[test]
+    fn resumed_training_is_bit_identical_to_a_straight_run() {
+        // Proves checkpoints hold the whole state (weights, running statistics, Adam
+        // moments and count, schedule, order stream and epoch remainder): 6 straight
+        // steps equal 4 steps + checkpoint + resume for 2, bit for bit, losses included.
+        let dir = tempfile_dir("resume");
+        let cfg = augmented(6);
+        let opts = TrainOptions {
+            checkpoint_dir: Some(dir.clone()),
+            checkpoint_every: 4,
+            keep_checkpoints: 0,
+            validation_pairs: 0,
+            ..TrainOptions::default()
+        };
+        let mut straight_losses = Vec::new();
+        let straight = train_with(&cfg, &opts, None, |e| {
+            if let TrainEvent::Step { loss, .. } = e {
+                straight_losses.push(loss);
+            }
+        })
+        .unwrap();
+        let state = crate::rtn::load_checkpoint(&dir.join("step-000004.safetensors")).unwrap();
+        assert_eq!(state.step, 4);
+        let mut resumed_losses = Vec::new();
+        let resumed = train_with(&cfg, &opts, Some(state), |e| {
+            if let TrainEvent::Step { loss, .. } = e {
+                resumed_losses.push(loss);
+            }
+        })
+        .unwrap();
+        assert_eq!(resumed_losses, straight_losses[4..]);
+        assert_eq!(weights(&resumed), weights(&straight));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_longer_total_continues_a_finished_run() {
+        // Proves `--steps` on resume is the total: a 3-step run resumed to 5 steps does
+        // 2 more (steps 3 and 4), ends with a checkpoint at 5, and a shorter total or a
+        // changed configuration is refused.
+        let dir = tempfile_dir("longer");
+        let cfg = augmented(3);
+        let opts = TrainOptions {
+            checkpoint_dir: Some(dir.clone()),
+            checkpoint_every: 0,
+            validation_pairs: 0,
+            ..TrainOptions::default()
+        };
+        train_with(&cfg, &opts, None, |_| {}).unwrap();
+        let state = crate::rtn::load_checkpoint(&dir).unwrap();
+        assert_eq!(state.step, 3);
+        let mut steps = Vec::new();
+        let mut lrs = Vec::new();
+        train_with(&cfg.with_steps(5), &opts, Some(state.clone()), |e| {
+            if let TrainEvent::Step { step, lr, .. } = e {
+                steps.push(step);
+                lrs.push(lr);
+            }
+        })
+        .unwrap();
+        assert_eq!(steps, vec![3, 4]);
+        // Without a restart rate the continuation stays where the finished decay
+        // stood (its 5 % floor).
+        assert!(
+            lrs.iter().all(|l| (l - 0.05 * cfg.lr).abs() < 1e-15),
+            "{lrs:?}"
+        );
+        assert_eq!(crate::rtn::load_checkpoint(&dir).unwrap().step, 5);
+        // With one, a new cosine segment starts there and decays.
+        let restart = TrainOptions {
+            restart_lr: Some(1e-3),
+            ..opts.clone()
+        };
+        lrs.clear();
+        train_with(&cfg.with_steps(5), &restart, Some(state.clone()), |e| {
+            if let TrainEvent::Step { lr, .. } = e {
+                lrs.push(lr);
+            }
+        })
+        .unwrap();
+        assert!((lrs[0] - 1e-3).abs() < 1e-15 && lrs[1] < lrs[0], "{lrs:?}");
+        assert!(train_with(&cfg.with_steps(2), &opts, Some(state.clone()), |_| {}).is_err());
+        let other = TrainConfig {
+            lr: 1e-4,
+            ..cfg.clone()
+        };
+        assert!(train_with(&other, &opts, Some(state), |_| {}).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn validation_runs_periodically_and_at_the_end() {
+        // Proves the validation schedule (after steps 2 and 3 of 3 with every 2) and
+        // sane figures: IoUs in [0, 1] and finite pose errors on 3 pairs.
+        let cfg = augmented(3);
+        let opts = TrainOptions {
+            validate_every: 2,
+            validation_pairs: 3,
+            ..TrainOptions::default()
+        };
+        let mut reports = Vec::new();
+        train_with(&cfg, &opts, None, |e| {
+            if let TrainEvent::Validated(r) = e {
+                reports.push(r.clone());
+            }
+        })
+        .unwrap();
+        assert_eq!(reports.iter().map(|r| r.step).collect::<Vec<_>>(), [2, 3]);
+        for r in &reports {
+            assert_eq!(r.pairs, 3);
+            let iou = r.mean_iou.unwrap();
+            assert!((0.0..=1.0).contains(&iou), "{iou}");
+            assert!(r.translation_cm.0.is_finite() && r.rotation_deg.0.is_finite());
+            assert_eq!(r.csv_row().split(',').count(), 9);
+        }
+    }
+
+    #[test]
+    fn identical_views_are_one_frame_twice_with_an_all_rigid_target() {
+        // Proves the identical-view example: the batch input repeats frame t in both
+        // halves, and its loss is that of an all-rigid, zero-motion target, which for
+        // the same network and a real pair's frame differs from the real pair's loss.
+        let cfg = augmented(1);
+        let examples: Vec<Example> = (0..2)
+            .map(|i| make_example(&cfg, i))
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let net = Rtn::new(cfg.rtn, 3).unwrap();
+        let slot = |identical| Slot {
+            index: 0,
+            backward: false,
+            identical,
+        };
+        let (same, _, _) = batch_loss(&net, &cfg, &examples, &[slot(true)]).unwrap();
+        let (real, _, _) = batch_loss(&net, &cfg, &examples, &[slot(false)]).unwrap();
+        assert_ne!(
+            same.to_scalar::<f32>().unwrap(),
+            real.to_scalar::<f32>().unwrap()
+        );
+        // The all-rigid target at every scale with zero pose: a hand-built check of the
+        // pieces on the same input.
+        let e = &examples[0];
+        let input = stack_pairs(&[(&e.frame0, &e.frame0)]).unwrap();
+        let (pose, logits) = net.forward(&input, true).unwrap();
+        let pose_part = (huber(&pose.narrow(1, 0, 3).unwrap()).unwrap()
+            + (huber(&pose.narrow(1, 3, 3).unwrap()).unwrap() * cfg.rotation_weight).unwrap())
+        .unwrap();
+        let mut expected = (pose_part * cfg.pose_weight).unwrap();
+        for l in &logits {
+            let (_, _, h, w) = l.dims4().unwrap();
+            let ce = balanced_cross_entropy(l, &[vec![1u8; w * h]]).unwrap();
+            expected = (expected + ce).unwrap();
+        }
+        let (a, b) = (
+            same.to_scalar::<f32>().unwrap(),
+            expected.to_scalar::<f32>().unwrap(),
+        );
+        assert!((a - b).abs() <= 1e-5 * b.abs(), "{a} vs {b}");
+    }
+
+    #[test]
+    fn the_fresh_schedule_is_the_original_cosine() {
+        // Proves the schedule of a fresh run is lr·(0.05 + 0.95·½(1 + cos πp)) exactly
+        // (so the shipped recipe is unchanged) and ends at the 5 % floor.
+        let cfg = tiny(10);
+        let s = LrSchedule::fresh(&cfg);
+        for step in 0..=10 {
+            let p = step as f64 / 10.0;
+            let old = cfg.lr * (0.05 + 0.95 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()));
+            assert_eq!(s.lr_at(step).to_bits(), old.to_bits(), "{step}");
+        }
+        assert!((s.lr_at(10) - 0.05 * cfg.lr).abs() < 1e-18);
+    }
+
+    fn tempfile_dir(what: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("rtn-train-{what}-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        dir
     }
 
     #[test]
