@@ -48,7 +48,15 @@ def main():
                 (out / name).write_bytes(bytes(decoded.data))
                 entry["data_file"] = name
             t["messages"].append(entry)
-    summary = {"profile": header.profile, "library": header.library, "topics": topics}
+        # The file's own summary section (statistics and chunk index); None when the file
+        # has none (a writer that did not finish).
+        index = reader.get_summary()
+        indexed = None if index is None else {
+            "message_count": index.statistics.message_count if index.statistics else None,
+            "chunk_indexes": len(index.chunk_indexes),
+        }
+    summary = {"profile": header.profile, "library": header.library, "topics": topics,
+               "summary": indexed}
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(json.dumps({k: len(v["messages"]) for k, v in topics.items()}))
 

@@ -350,34 +350,63 @@ pub enum RigidityArg {
     None,
 }
 
-/// `rigidflow process`.
-#[derive(Debug, Args)]
-pub struct ProcessArgs {
-    /// The RGB-D log.
-    pub input: PathBuf,
-    /// Output MCAP log with the /rigidflow/* topics.
-    #[arg(short, long, value_name = "OUT.mcap")]
-    pub output: PathBuf,
+/// Which channels join the stages.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TransportArg {
+    /// iceoryx2 publish-subscribe on shared memory (zero-copy; also between processes).
+    Iceoryx2,
+    /// In-process channels (no shared memory).
+    Local,
+}
+
+/// The stages' settings, shared by `process`, `live` and `stage`.
+#[derive(Debug, Args, Clone)]
+pub struct PipelineArgs {
     /// Optical flow source.
     #[arg(long, value_enum, default_value_t = FlowArg::Dis)]
     pub flow: FlowArg,
     /// DIS settings (with --flow dis).
     #[command(flatten)]
     pub dis: DisArgs,
-    /// Rigidity source (default: none until the RTN generalises to real logs; see the
-    /// model card in models/README.md).
-    #[arg(long, value_enum, default_value_t = RigidityArg::None)]
+    /// Rigidity source: the shipped RTN (section 4.1), the log's ground truth, or none
+    /// ("refine only"). See models/README.md for what the RTN does and does not do yet.
+    #[arg(long, value_enum, default_value_t = RigidityArg::Rtn)]
     pub rigidity: RigidityArg,
     /// RTN model file (safetensors, from `rigidflow train`); default: the shipped
     /// models/rtn.safetensors, built into the binary.
     #[arg(long, value_name = "MODEL.safetensors")]
     pub model: Option<PathBuf>,
+    /// Keep the RTN mask exactly as the network gave it: no geometric check of it against
+    /// the first camera motion and no second refinement.
+    #[arg(long)]
+    pub no_rigidity_check: bool,
     /// Camera-motion estimator: the refinement of section 4.2, or the 3-point RANSAC baseline.
     #[arg(long, value_enum, default_value_t = crate::pipeline::pair::PoseMethod::Refine)]
     pub pose: crate::pipeline::pair::PoseMethod,
     /// Seed of the RANSAC baseline (the output is deterministic for a seed).
     #[arg(long, default_value_t = 0)]
     pub ransac_seed: u64,
+    /// Channels between the stages (the output is byte-identical either way).
+    #[arg(long, value_enum, default_value_t = TransportArg::Iceoryx2)]
+    pub transport: TransportArg,
+    /// Worker threads of the numeric stages (default: one per core; the output does not
+    /// depend on it).
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+}
+
+/// `rigidflow process`.
+#[derive(Debug, Args)]
+pub struct ProcessArgs {
+    /// The RGB-D log (default: the built-in sample).
+    pub input: Option<PathBuf>,
+    /// Output MCAP log with the /rigidflow/* topics (default: next to the input, as
+    /// IN.rigidflow.mcap).
+    #[arg(short, long, value_name = "OUT.mcap")]
+    pub output: Option<PathBuf>,
+    /// Stage settings.
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
     /// Stream selection.
     #[command(flatten)]
     pub stream: StreamArgs,
@@ -416,9 +445,10 @@ pub struct TrainArgs {
         default_value = "models/rtn.safetensors"
     )]
     pub output: PathBuf,
-    /// Optimiser steps.
-    #[arg(long, default_value_t = 1200)]
-    pub steps: usize,
+    /// Optimiser steps in total [default: 1200]. With --resume the total to reach
+    /// (default: the checkpoint's), so a finished run can be continued to more steps.
+    #[arg(long, value_name = "N")]
+    pub steps: Option<usize>,
     /// Pairs per step.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
@@ -440,4 +470,47 @@ pub struct TrainArgs {
     /// Network input height (multiple of 32).
     #[arg(long, default_value_t = 96)]
     pub input_height: usize,
+    /// Frame intervals of the training pairs, cycled over them (the paper's keyframes
+    /// 1, 2, 5: frames t and t+k, i.e. larger motions).
+    #[arg(long, value_name = "K,...", value_delimiter = ',', default_values_t = [1usize, 2, 5])]
+    pub frame_intervals: Vec<usize>,
+    /// Fraction of identical-view examples: one frame twice, all-rigid target, identity
+    /// pose (the paper's 0.2).
+    #[arg(long, value_name = "P", default_value_t = 0.2)]
+    pub identical_view_fraction: f64,
+    /// Fraction of pairs whose camera pauses while the movers go on.
+    #[arg(long, value_name = "P", default_value_t = 0.2)]
+    pub static_camera_fraction: f64,
+    /// Where to train: cpu, cuda, cuda:N or metal (a GPU needs a build with
+    /// `--features cuda` or `--features metal`).
+    #[arg(long, default_value = "cpu")]
+    pub device: crate::rtn::DeviceSpec,
+    /// A checkpoint every N steps and at the end (0: only at the end).
+    #[arg(long, value_name = "N", default_value_t = 100)]
+    pub checkpoint_every: usize,
+    /// Folder of the checkpoints and of validation.csv [default: the output with the
+    /// extension .ckpt, e.g. models/rtn.ckpt].
+    #[arg(long, value_name = "DIR")]
+    pub checkpoint_dir: Option<PathBuf>,
+    /// Checkpoints kept; older ones are deleted (0 keeps all).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub keep_checkpoints: usize,
+    /// Continue a run from a checkpoint: its step-N.safetensors (or .json) file, or a
+    /// checkpoint folder (its newest). The training settings come from the checkpoint;
+    /// only --steps (the total), --restart-lr, --device, -o and the checkpoint and
+    /// validation flags apply. Same settings: bit-identical to an uninterrupted run.
+    #[arg(long, value_name = "CKPT")]
+    pub resume: Option<PathBuf>,
+    /// With --resume and a larger --steps than the checkpoint's run: the learning rate
+    /// the re-planned cosine decay starts from (default: where the old decay stood,
+    /// its 5 % floor for a finished run).
+    #[arg(long, value_name = "LR", requires = "resume")]
+    pub restart_lr: Option<f64>,
+    /// Validate every N steps and at the end (0: only at the end).
+    #[arg(long, value_name = "N", default_value_t = 100)]
+    pub validate_every: usize,
+    /// Pairs of the fixed validation set (seeded apart from the training pairs; 0: no
+    /// validation).
+    #[arg(long, value_name = "N", default_value_t = 24)]
+    pub validation_pairs: usize,
 }

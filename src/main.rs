@@ -9,6 +9,9 @@ use rigidflow::commands::{self, Outcome};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // iceoryx2 reports a missing config file as a warning on every start; its defaults
+    // are what rigidflow wants, so keep only real errors on stderr.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let result = match &cli.command {
         Some(Command::Inspect(args)) => commands::inspect::run(args),
         Some(Command::Import(args)) => commands::import::run(args),

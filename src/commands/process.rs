@@ -1,26 +1,49 @@
-//! `rigidflow process IN.mcap -o OUT.mcap`: every consecutive frame pair through flow,
-//! rigidity, pose and composition, written as the `/rigidflow/*` topics of DESIGN.md, one
-//! message per pair stamped with frame t's header stamp.
+//! `rigidflow process [IN.mcap] -o OUT.mcap`: every consecutive frame pair through the
+//! stage graph (src/pipeline/graph.rs: flow and rigidity concurrently, then pose and
+//! composition), written as the `/rigidflow/*` topics of DESIGN.md, one message per pair
+//! stamped with frame t's header stamp. Offline: nothing is dropped, and the output is
+//! byte-identical whatever the transport or thread count. SIGINT/SIGTERM stop reading,
+//! finish the pairs in flight and close the output with its index (exit 3).
 
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
 
 use super::Outcome;
-use crate::camera::Se3;
-use crate::cli::{FlowArg, ProcessArgs, RigidityArg};
+use crate::cli::{FlowArg, PipelineArgs, ProcessArgs, RigidityArg, TransportArg};
 use crate::flow::PairFlow;
-use crate::frame::{FlowField, Mask, RgbdFrame};
-use crate::log::aux::{AuxMessage, AuxReader, GroundTruthFlow};
-use crate::log::rgbd::{scan, RgbdReader};
+use crate::log::aux::{AuxReader, GroundTruthFlow};
+use crate::log::rgbd::{scan, LogScan, RgbdReader};
 use crate::log::{ros, schema, topics, LogError, LogReader, LogWriter};
-use crate::pipeline::pair::{estimate_pair, rigid_ratio, PairInputs, PairResult, PoseConfig};
+use crate::pipeline::graph::{self, GraphConfig, PipelineError, RunReport, Stages};
+use crate::pipeline::pair::{rigid_ratio, PoseConfig, VerifyConfig};
+use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
+use crate::pipeline::transport::{shm, Transport};
+use crate::pipeline::wire::PairMsg;
 use crate::rtn::RtnModel;
 
 /// Runs `process`.
 pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
-    let input = &args.input;
-    let reader = LogReader::open(input)?;
+    let input = match &args.input {
+        Some(p) => p.clone(),
+        None => {
+            let p = super::sample::write_sample()?;
+            eprintln!(
+                "rigidflow: no input given; processing the built-in sample {}",
+                p.display()
+            );
+            p
+        }
+    };
+    let output = args
+        .output
+        .clone()
+        .unwrap_or_else(|| default_output(&input));
+    let stop = interrupt_flag()?;
+    let reader = LogReader::open(&input)?;
     let bar = super::progress_bar(reader.message_count_hint().unwrap_or(0), "scanning");
     let log = scan(&reader, |n| bar.set_position(n))?;
     bar.finish_and_clear();
@@ -29,7 +52,147 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             return Err(e).context("no message could be read");
         }
     }
-    let streams = log.rgbd_streams(input, &args.stream.options(args.intrinsics.get()))?;
+    let streams = log.rgbd_streams(&input, &args.stream.options(args.intrinsics.get()))?;
+    let pipeline = &args.pipeline;
+    set_threads(pipeline.threads)?;
+    let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
+    let transport = open_transport(pipeline.transport)?;
+
+    let mut writer = LogWriter::create(&output, args.compression)?;
+    let pairs_total = streams.pairs.len().saturating_sub(1) as u64;
+    let bar = super::progress_bar(pairs_total, "pairs");
+    let started = Instant::now();
+    let mut data_loss = log.damage.as_ref().map(|e| e.to_string());
+    let mut skipped_frames = 0u64;
+    let mut notes = Notes::default();
+    let source_bar = bar.clone();
+    let result = graph::run_graph(
+        &transport,
+        &GraphConfig::offline(),
+        stages,
+        &stop,
+        |outlet, should_stop| {
+            for item in RgbdReader::new(&reader, &streams).map_err(edge)? {
+                if should_stop() {
+                    break;
+                }
+                match item {
+                    Ok(frame) => outlet.publish(frame)?,
+                    Err(e @ LogError::Damaged { .. }) => {
+                        data_loss = Some(e.to_string());
+                        break;
+                    }
+                    Err(e) => {
+                        // A frame that cannot be decoded breaks the chain of pairs; go on.
+                        source_bar.suspend(|| eprintln!("rigidflow: skipping a frame: {e}"));
+                        skipped_frames += 1;
+                        outlet.skip();
+                    }
+                }
+            }
+            Ok(())
+        },
+        |pair| {
+            notes.observe(&pair, &bar);
+            write_pair(&mut writer, &pair, &sources).map_err(edge)?;
+            bar.inc(1);
+            Ok(())
+        },
+    );
+    bar.finish_and_clear();
+    let report = match result {
+        Ok(r) => r,
+        Err(e) => {
+            writer.abandon();
+            return Err(e).with_context(|| format!("processing {}", input.display()));
+        }
+    };
+    writer.finish()?;
+    let elapsed = started.elapsed().as_secs_f64();
+    eprintln!("{}", summary_line(&report, &notes, skipped_frames, elapsed));
+    println!("wrote {}: {} pairs", output.display(), report.sink.pairs);
+    if stop.load(Ordering::SeqCst) {
+        eprintln!(
+            "rigidflow: interrupted: the output holds the {} pairs finished before the signal; the rest of the input was not processed",
+            report.sink.pairs
+        );
+        return Ok(Outcome::DataLoss);
+    }
+    if let Some(why) = data_loss {
+        eprintln!("rigidflow: data loss: {why}; the output holds every pair before the damage");
+        return Ok(Outcome::DataLoss);
+    }
+    if skipped_frames > 0 {
+        return Ok(Outcome::DataLoss);
+    }
+    Ok(Outcome::Complete)
+}
+
+/// `IN.rigidflow.mcap` beside the input.
+fn default_output(input: &Path) -> PathBuf {
+    let stem = input
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    input.with_file_name(format!("{stem}.rigidflow.mcap"))
+}
+
+fn edge(e: impl std::fmt::Display) -> PipelineError {
+    PipelineError::Edge(e.to_string())
+}
+
+/// A flag set by SIGINT or SIGTERM (the run then stops reading and closes its output).
+pub fn interrupt_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&flag))
+            .context("installing the SIGINT/SIGTERM handler")?;
+    }
+    Ok(flag)
+}
+
+/// Sizes rayon's global pool (once per process; the output does not depend on it).
+pub fn set_threads(threads: Option<usize>) -> anyhow::Result<()> {
+    if let Some(n) = threads {
+        if n == 0 {
+            anyhow::bail!("--threads must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting the thread count")?;
+    }
+    Ok(())
+}
+
+/// The transport of a run; iceoryx2 services are namespaced by a fresh run id, and
+/// shared memory left by crashed runs is cleaned up first.
+pub fn open_transport(kind: TransportArg) -> anyhow::Result<Transport> {
+    match kind {
+        TransportArg::Local => Ok(Transport::local()),
+        TransportArg::Iceoryx2 => {
+            let t = Transport::iceoryx2(&shm::new_run_id())
+                .context("opening the iceoryx2 transport (use --transport local to run without shared memory)")?;
+            if let Transport::Iceoryx2(hub) = &t {
+                if hub.stale_cleaned() > 0 {
+                    eprintln!(
+                        "rigidflow: removed the shared memory of {} dead pipeline node(s) from an earlier run",
+                        hub.stale_cleaned()
+                    );
+                }
+            }
+            Ok(t)
+        }
+    }
+}
+
+/// The three stages for the settings, and the source names written to `PairStats`.
+pub fn build_stages(
+    args: &PipelineArgs,
+    reader: &LogReader,
+    log: &LogScan,
+    input: &Path,
+) -> anyhow::Result<(Stages, Sources<'static>)> {
     let mut needed = Vec::new();
     if args.flow == FlowArg::Gt {
         needed.extend([topics::GT_OPTICAL_FLOW, topics::GT_OPTICAL_FLOW_BACKWARD]);
@@ -46,155 +209,80 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             );
         }
     }
-    let mut aux = AuxReader::new(&reader, &[topics::GT_RIGIDITY])?;
-    let mut pose = PoseConfig {
-        method: args.pose,
-        ..PoseConfig::default()
-    };
-    pose.ransac.seed = args.ransac_seed;
-    let flow_source = match args.flow {
-        FlowArg::Dis => "dis",
-        FlowArg::Gt => "gt",
-    };
-    let mut flow: Box<dyn PairFlow> = match args.flow {
+    let flow: Box<dyn PairFlow> = match args.flow {
         FlowArg::Dis => Box::new(
             crate::flow::DisOpticalFlow::with_params(args.dis.params())
                 .context("DIS parameters")?,
         ),
-        FlowArg::Gt => Box::new(GroundTruthFlow::new(&reader)?),
+        FlowArg::Gt => Box::new(GroundTruthFlow::new(reader)?),
     };
-    let rigidity_source = match args.rigidity {
-        RigidityArg::Rtn => "rtn",
-        RigidityArg::Gt => "gt",
-        RigidityArg::None => "none",
-    };
-    let model = match args.rigidity {
-        RigidityArg::Rtn => Some(load_model(args.model.as_deref())?),
-        _ => None,
-    };
-
-    let mut writer = LogWriter::create(&args.output, args.compression)?;
-    let pairs_total = streams.pairs.len().saturating_sub(1) as u64;
-    let bar = super::progress_bar(pairs_total, "pairs");
-    let started = Instant::now();
-    let mut summary = Summary::default();
-    let mut prev: Option<RgbdFrame> = None;
-    let mut data_loss = log.damage.as_ref().map(|e| e.to_string());
-    let result = (|| -> anyhow::Result<()> {
-        for item in RgbdReader::new(&reader, &streams)? {
-            let frame = match item {
-                Ok(f) => f,
-                Err(e @ LogError::Damaged { .. }) => {
-                    data_loss = Some(e.to_string());
-                    break;
-                }
-                Err(e) => {
-                    // A frame that cannot be decoded breaks the chain of pairs; go on.
-                    bar.suspend(|| eprintln!("rigidflow: skipping a frame: {e}"));
-                    summary.skipped_frames += 1;
-                    prev = None;
-                    continue;
-                }
-            };
-            if let Some(f0) = prev.take() {
-                let t0 = Instant::now();
-                let (fwd, bwd) = flow.pair_flow(&f0, &frame).with_context(|| {
-                    format!("optical flow of the pair at stamp {}", f0.stamp_ns)
-                })?;
-                let (r0, r1, init) = match (args.rigidity, &model) {
-                    (RigidityArg::Gt, _) => (
-                        Some(
-                            take_mask(&mut aux, topics::GT_RIGIDITY, &f0)?
-                                .ok_or_else(|| missing(topics::GT_RIGIDITY, &f0))?,
-                        ),
-                        // Frame t+1's mask refines the test at the flow target; a log
-                        // with masks only for pair starts still works without it.
-                        take_mask(&mut aux, topics::GT_RIGIDITY, &frame)?,
-                        Se3::identity(),
-                    ),
-                    (RigidityArg::Rtn, Some(model)) => {
-                        let out = model
-                            .infer(&f0, &frame)
-                            .with_context(|| format!("RTN on the pair at stamp {}", f0.stamp_ns))?;
-                        (Some(out.rigidity0), Some(out.rigidity1), out.cam1_from_cam0)
-                    }
-                    _ => (None, None, Se3::identity()),
-                };
-                aux.forget_before(f0.stamp_ns);
-                summary.flow_s += t0.elapsed().as_secs_f64();
-                let t1 = Instant::now();
-                let inputs = PairInputs {
-                    frame0: &f0,
-                    frame1: &frame,
-                    forward_flow: &fwd,
-                    backward_flow: &bwd,
-                    rigidity0: r0.as_ref(),
-                    rigidity1: r1.as_ref(),
-                    init,
-                };
-                let pair = estimate_pair(&pose, &inputs)
-                    .with_context(|| format!("pair at stamp {}", f0.stamp_ns))?;
-                summary.pose_s += t1.elapsed().as_secs_f64();
-                if let Some(why) = &pair.failure {
-                    let what = if pair.refined {
-                        summary.rigidity_dropped += 1;
-                        "note"
-                    } else {
-                        summary.failures += 1;
-                        "camera motion kept at its initial value (RTN pose or identity)"
-                    };
-                    bar.suspend(|| eprintln!("rigidflow: pair {}: {what}: {why}", summary.pairs));
-                }
-                let t2 = Instant::now();
-                let names = Sources {
-                    flow: flow_source,
-                    rigidity: rigidity_source,
-                    pose: args.pose.name(),
-                };
-                write_pair(
-                    &mut writer,
-                    summary.pairs as u64,
-                    &f0,
-                    &frame,
-                    &fwd,
-                    &pair,
-                    &names,
-                )?;
-                summary.write_s += t2.elapsed().as_secs_f64();
-                summary.pairs += 1;
-                bar.inc(1);
-            }
-            prev = Some(frame);
+    let rigidity = match args.rigidity {
+        RigidityArg::Rtn => RigiditySource::Rtn(Box::new(load_model(args.model.as_deref())?)),
+        RigidityArg::Gt => {
+            RigiditySource::GroundTruth(Box::new(AuxReader::new(reader, &[topics::GT_RIGIDITY])?))
         }
-        Ok(())
-    })();
-    bar.finish_and_clear();
-    if let Err(e) = result {
-        writer.abandon();
-        return Err(e);
+        RigidityArg::None => RigiditySource::None,
+    };
+    let mut pose = PoseConfig {
+        method: args.pose,
+        // The geometric check is for a learned mask; ground truth stays as it is.
+        verify: (args.rigidity == RigidityArg::Rtn && !args.no_rigidity_check)
+            .then(VerifyConfig::default),
+        ..PoseConfig::default()
+    };
+    pose.ransac.seed = args.ransac_seed;
+    let sources = Sources {
+        flow: match args.flow {
+            FlowArg::Dis => "dis",
+            FlowArg::Gt => "gt",
+        },
+        rigidity: rigidity.name(),
+        pose: args.pose.name(),
+    };
+    let stages = Stages {
+        flow: FlowStage::new(flow),
+        rigidity: RigidityStage::new(rigidity),
+        pose: PoseStage::new(pose),
+    };
+    Ok((stages, sources))
+}
+
+/// Counts of the notes the pose stage left on pairs.
+#[derive(Default)]
+struct Notes {
+    failures: usize,
+    rigidity_dropped: usize,
+}
+
+impl Notes {
+    fn observe(&mut self, pair: &PairMsg, bar: &indicatif::ProgressBar) {
+        let r = &pair.result;
+        if let Some(why) = &r.failure {
+            let what = if r.refined {
+                self.rigidity_dropped += 1;
+                "note"
+            } else {
+                self.failures += 1;
+                "camera motion kept at its initial value (RTN pose or identity)"
+            };
+            bar.suspend(|| eprintln!("rigidflow: pair {}: {what}: {why}", pair.pair_index));
+        }
     }
-    writer.finish()?;
-    let elapsed = started.elapsed().as_secs_f64();
-    eprintln!(
-        "rigidflow: {} pairs in {elapsed:.2} s ({:.1} pairs/s); pose failures {}, refined without rigidity {}, frames skipped {}; time: flow+rigidity {:.2} s, pose+compose {:.2} s, write {:.2} s",
-        summary.pairs,
-        summary.pairs as f64 / elapsed.max(1e-9),
-        summary.failures,
-        summary.rigidity_dropped,
-        summary.skipped_frames,
-        summary.flow_s,
-        summary.pose_s,
-        summary.write_s
-    );
-    println!("wrote {}: {} pairs", args.output.display(), summary.pairs);
-    if let Some(why) = data_loss {
-        eprintln!("rigidflow: data loss: {why}; the output holds every pair before the damage");
-        return Ok(Outcome::DataLoss);
-    }
-    if summary.skipped_frames > 0 {
-        return Ok(Outcome::DataLoss);
-    }
-    Ok(Outcome::Complete)
+}
+
+fn summary_line(report: &RunReport, notes: &Notes, skipped_frames: u64, elapsed: f64) -> String {
+    let pairs = report.sink.pairs;
+    format!(
+        "rigidflow: {pairs} pairs in {elapsed:.2} s ({:.1} pairs/s), dropped {}; pose failures {}, refined without rigidity {}, frames skipped {skipped_frames}; busy time per stage: flow {:.2} s, rigidity {:.2} s, pose+compose {:.2} s, write {:.2} s",
+        pairs as f64 / elapsed.max(1e-9),
+        report.dropped(),
+        notes.failures,
+        notes.rigidity_dropped,
+        report.flow.busy_s,
+        report.rigidity.busy_s,
+        report.pose.busy_s,
+        report.sink.busy_s,
+    )
 }
 
 /// The shipped RTN model (models/rtn.safetensors; see models/README.md).
@@ -215,17 +303,6 @@ pub fn load_model(path: Option<&std::path::Path>) -> anyhow::Result<RtnModel> {
     }
 }
 
-#[derive(Default)]
-struct Summary {
-    pairs: usize,
-    failures: usize,
-    rigidity_dropped: usize,
-    skipped_frames: usize,
-    flow_s: f64,
-    pose_s: f64,
-    write_s: f64,
-}
-
 /// The sources named in `PairStats`.
 pub struct Sources<'a> {
     /// Flow source.
@@ -236,58 +313,17 @@ pub struct Sources<'a> {
     pub pose: &'a str,
 }
 
-fn missing(topic: &str, frame: &RgbdFrame) -> anyhow::Error {
-    anyhow::anyhow!(
-        "{topic} has no message stamped {} (frame {})",
-        frame.stamp_ns,
-        frame.seq
-    )
-}
-
-fn check_size<T>(
-    topic: &str,
-    plane: &crate::frame::Plane<T>,
-    frame: &RgbdFrame,
-) -> anyhow::Result<()> {
-    if (plane.width, plane.height) != (frame.color.width, frame.color.height) {
-        anyhow::bail!(
-            "{topic} at stamp {} is {}×{}, the frame is {}×{}",
-            frame.stamp_ns,
-            plane.width,
-            plane.height,
-            frame.color.width,
-            frame.color.height
-        );
-    }
-    Ok(())
-}
-
-/// The mask of `topic` at the frame's stamp; `Ok(None)` when the topic has none there.
-fn take_mask(aux: &mut AuxReader, topic: &str, frame: &RgbdFrame) -> anyhow::Result<Option<Mask>> {
-    match aux.take(topic, frame.stamp_ns)? {
-        Some(AuxMessage::Mask(m)) => {
-            check_size(topic, &m, frame)?;
-            Ok(Some(m))
-        }
-        Some(_) => anyhow::bail!("{topic} is not a mono8 image"),
-        None => Ok(None),
-    }
-}
-
 /// Writes one pair's `/rigidflow/*` messages at frame t's stamp.
 pub fn write_pair(
     writer: &mut LogWriter,
-    pair_index: u64,
-    f0: &RgbdFrame,
-    f1: &RgbdFrame,
-    optical_flow: &FlowField,
-    pair: &PairResult,
+    msg: &PairMsg,
     sources: &Sources,
 ) -> Result<(), LogError> {
-    let t = f0.stamp_ns;
+    let t = msg.stamp_ns;
+    let pair = &msg.result;
     let frame_id = crate::import::CAMERA_FRAME;
     writer.write_mono8(topics::RIGIDITY, t, frame_id, &pair.rigidity)?;
-    writer.write_f32(topics::OPTICAL_FLOW, t, frame_id, optical_flow)?;
+    writer.write_f32(topics::OPTICAL_FLOW, t, frame_id, &msg.optical_flow)?;
     writer.write_f32(topics::EGO_FLOW, t, frame_id, &pair.motion.ego_motion_flow)?;
     writer.write_f32(
         topics::PROJECTED_SCENE_FLOW,
@@ -305,8 +341,8 @@ pub fn write_pair(
     )?;
     let stats = ros::PairStats {
         header: crate::log::writer::header(t, frame_id),
-        stamp_next: ros::Time::from_ns(f1.stamp_ns),
-        pair_index,
+        stamp_next: ros::Time::from_ns(msg.stamp_next_ns),
+        pair_index: msg.pair_index,
         points_used: pair.points_used as u32,
         inliers: pair.inliers as u32,
         rigid_ratio: rigid_ratio(&pair.rigidity) as f32,

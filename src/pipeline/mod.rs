@@ -1,4 +1,11 @@
-//! The processing stages (DESIGN.md "The pipeline"): each a pure function of its inputs,
-//! so the same code runs in `process`, in tests and in benchmarks.
+//! The processing pipeline (DESIGN.md "The pipeline", issue 7): the stages as pure
+//! functions of their inputs ([`pair`], [`stages`]), the messages between them ([`wire`]),
+//! the channels that carry them ([`transport`]: iceoryx2 or in-process) and the runner
+//! that joins them ([`graph`]). The same code runs in `process`, `live`, `stage`, the
+//! tests and the benchmarks.
 
+pub mod graph;
 pub mod pair;
+pub mod stages;
+pub mod transport;
+pub mod wire;

@@ -35,6 +35,33 @@ pub struct PoseConfig {
     pub refine: RefineConfig,
     /// RANSAC settings.
     pub ransac: RansacConfig,
+    /// Check a given rigidity against the geometry and refine once more (see
+    /// [`verify_rigidity`]); `None` keeps the mask as given.
+    pub verify: Option<VerifyConfig>,
+}
+
+/// Thresholds of the geometric rigidity check that follows the first refinement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VerifyConfig {
+    /// For the second refinement, a pixel whose optical flow is within this of its
+    /// ego-motion flow is rigid, px (generous: more static points, better conditioned).
+    pub rigid_below_px: f32,
+    /// For the output mask, the same test with a stricter threshold, px (a slowly moving
+    /// object stays "moving" in the output unless its flow really matches the camera's).
+    pub output_rigid_below_px: f32,
+    /// A pixel called rigid whose flow differs from its ego-motion flow by more than
+    /// this is moving, px.
+    pub moving_above_px: f32,
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        Self {
+            rigid_below_px: 1.0,
+            output_rigid_below_px: 0.5,
+            moving_above_px: 3.0,
+        }
+    }
 }
 
 impl Default for PoseConfig {
@@ -43,6 +70,7 @@ impl Default for PoseConfig {
             method: PoseMethod::Refine,
             refine: RefineConfig::default(),
             ransac: RansacConfig::default(),
+            verify: Some(VerifyConfig::default()),
         }
     }
 }
@@ -125,6 +153,44 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         refine_input.rigidity1 = None;
         result = run(&refine_input);
     }
+    // The mask the refinement ends with, when the geometric check changed it.
+    let mut verified: Option<Mask> = None;
+    if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None) = (
+        &result,
+        inputs.rigidity0,
+        cfg.verify,
+        cfg.method,
+        rigidity_dropped,
+    ) {
+        let ego = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &first.cam1_from_cam0)
+            .map_err(|e| PairError::Inputs(e.to_string()))?;
+        let mask = verify_rigidity(
+            mask0,
+            inputs.forward_flow,
+            &ego,
+            verify.rigid_below_px,
+            verify.moving_above_px,
+        );
+        let mut second = refine_input;
+        second.rigidity0 = Some(&mask);
+        // The checked mask already says which flow targets move with the camera; frame
+        // t+1's unchecked mask would veto the pixels the check gave back.
+        second.rigidity1 = None;
+        // A second solve that fails keeps the first (its error is not the pair's).
+        if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0) {
+            // The output mask: the same check, stricter, against the final motion.
+            let ego = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &r.cam1_from_cam0)
+                .map_err(|e| PairError::Inputs(e.to_string()))?;
+            verified = Some(verify_rigidity(
+                mask0,
+                inputs.forward_flow,
+                &ego,
+                verify.output_rigid_below_px,
+                verify.moving_above_px,
+            ));
+            result = Ok(r);
+        }
+    }
     let (cam1_from_cam0, points_used, inliers, residual_px, iterations, refined, failure) =
         match result {
             Ok(r) => (
@@ -152,8 +218,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         &cam1_from_cam0,
     )
     .map_err(|e| PairError::Inputs(e.to_string()))?;
-    let rigidity = match inputs.rigidity0 {
-        Some(m) => m.clone(),
+    let rigidity = match verified.or_else(|| inputs.rigidity0.cloned()) {
+        Some(m) => m,
         None => Mask::filled(f0.color.width, f0.color.height, 255),
     };
     Ok(PairResult {
@@ -169,6 +235,38 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     })
 }
 
+/// The rigidity of frame t checked against a camera motion: where the optical flow
+/// agrees with the ego-motion flow (eq. 4) within `rigid_below_px` the pixel is rigid,
+/// where a pixel called rigid disagrees by more than `moving_above_px` it is moving, and
+/// elsewhere (or where either flow is unknown) the mask stands. A learned mask errs on
+/// unseen objects and scenes; the flow residual is evidence the network did not see.
+pub fn verify_rigidity(
+    rigidity: &Mask,
+    optical_flow: &FlowField,
+    ego_motion_flow: &FlowField,
+    rigid_below_px: f32,
+    moving_above_px: f32,
+) -> Mask {
+    let mut out = rigidity.clone();
+    let pixels = out
+        .data
+        .iter_mut()
+        .zip(&optical_flow.data)
+        .zip(&ego_motion_flow.data);
+    for ((rigid, flow), ego) in pixels {
+        let residual_px = (flow[0] - ego[0]).hypot(flow[1] - ego[1]);
+        if !residual_px.is_finite() {
+            continue;
+        }
+        if residual_px < rigid_below_px {
+            *rigid = 255;
+        } else if residual_px > moving_above_px {
+            *rigid = 0;
+        }
+    }
+    out
+}
+
 /// Fraction of a rigidity mask's pixels that are rigid (≥ 128).
 pub fn rigid_ratio(rigidity: &Mask) -> f64 {
     if rigidity.is_empty() {
@@ -180,4 +278,32 @@ pub fn rigid_ratio(rigidity: &Mask) -> f64 {
         .filter(|&&v| refine::is_rigid(v))
         .count() as f64
         / rigidity.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::Plane;
+
+    /// The check marks agreeing pixels rigid, strongly disagreeing ones moving, leaves the
+    /// band between (and unknown flow) as the network said.
+    #[test]
+    fn verify_rigidity_follows_the_flow_residual() {
+        let mask = Plane::from_vec(5, 1, vec![0, 255, 0, 255, 0]).unwrap();
+        let ego = Plane::filled(5, 1, [1.0f32, 0.0]);
+        let flow = Plane::from_vec(
+            5,
+            1,
+            vec![
+                [1.2, 0.0],      // residual 0.2: rigid whatever the mask said
+                [6.0, 0.0],      // residual 5: moving
+                [3.0, 0.0],      // residual 2: the mask stands (moving)
+                [3.0, 0.0],      // residual 2: the mask stands (rigid)
+                [f32::NAN, 0.0], // unknown: the mask stands
+            ],
+        )
+        .unwrap();
+        let out = verify_rigidity(&mask, &flow, &ego, 0.5, 3.0);
+        assert_eq!(out.data, vec![255, 0, 0, 255, 0]);
+    }
 }

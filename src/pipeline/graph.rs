@@ -1,0 +1,477 @@
+//! The graph runner (DESIGN.md "The pipeline", issue 7): the source publishes frames, the
+//! flow and rigidity stages read them concurrently, the pose stage joins their results
+//! with the frames, and the sink gets the pairs in order. Every hop is a transport
+//! channel ([`Transport`]: iceoryx2 shared memory or in-process), so the same loops run
+//! in one process (threads) or one stage per process (`rigidflow stage`).
+//!
+//! ```text
+//!  source ─frames─┬─► flow ─flows─────┐
+//!                 ├─► rigidity ─rigs──┼─► pose ─pairs─► sink
+//!                 └───────────────────┘
+//! ```
+//!
+//! Offline channels block the publisher when a subscriber is full (nothing is dropped);
+//! live channels overwrite the oldest sample, and the stages then skip pairs whose parts
+//! went missing (counted). Frames are numbered by the source; a pair is two frames with
+//! consecutive numbers, so a frame the source skipped breaks the chain instead of
+//! pairing frames that are not neighbours. Stages are deterministic functions of their
+//! inputs and run in sequence order, so the output does not depend on the transport, the
+//! thread count or the process layout.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+
+use super::stages::{FlowStage, PoseStage, RigidityStage, StageError};
+use super::transport::{
+    ChannelConfig, Mode, Publisher, Received, Subscriber, Transport, TransportError,
+};
+use super::wire::{FlowPairMsg, PairMsg, RigidityMsg};
+use crate::frame::RgbdFrame;
+
+/// Topic of the decoded frames.
+pub const FRAMES: &str = "frames";
+/// Topic of the forward/backward flow of each pair.
+pub const FLOWS: &str = "flows";
+/// Topic of the rigidity and initial pose of each pair.
+pub const RIGIDITIES: &str = "rigidities";
+/// Topic of the finished pairs.
+pub const PAIRS: &str = "pairs";
+
+/// How long a blocking receive waits before it looks at the stop flag again.
+const POLL: Duration = Duration::from_millis(50);
+
+/// Why a pipeline run failed.
+#[derive(Debug, Error)]
+pub enum PipelineError {
+    /// A stage could not process a pair.
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// A channel failed (a dead stage, a corrupt sample, shared memory refused).
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// The source or the sink failed.
+    #[error("{0}")]
+    Edge(String),
+    /// A stage thread panicked (a bug: reported, never silently ignored).
+    #[error("the {0} stage panicked")]
+    Panicked(&'static str),
+}
+
+impl PipelineError {
+    /// True for errors that only echo another stage's failure (its publisher vanished).
+    fn is_echo(&self) -> bool {
+        matches!(
+            self,
+            PipelineError::Transport(TransportError::PublisherLost { .. })
+                | PipelineError::Transport(TransportError::SubscriberDead { .. })
+        )
+    }
+}
+
+/// Channel settings of a run.
+#[derive(Clone, Copy, Debug)]
+pub struct GraphConfig {
+    /// Offline (block, drop nothing) or live (bounded latency, drops counted).
+    pub mode: Mode,
+    /// Samples each subscriber buffers.
+    pub depth: usize,
+}
+
+impl GraphConfig {
+    /// Offline: a few samples of slack between stages, publishers block beyond it.
+    pub fn offline() -> Self {
+        Self {
+            mode: Mode::Offline,
+            depth: 4,
+        }
+    }
+
+    /// Live: one sample in flight per hop; a stage that falls behind loses the oldest.
+    pub fn live() -> Self {
+        Self {
+            mode: Mode::Live,
+            depth: 2,
+        }
+    }
+
+    /// The channel settings of every hop.
+    pub fn channel(&self) -> ChannelConfig {
+        match self.mode {
+            Mode::Offline => ChannelConfig::offline(self.depth),
+            Mode::Live => ChannelConfig::live(self.depth),
+        }
+    }
+}
+
+/// What one stage did: pairs, busy time, samples it missed.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageReport {
+    /// Pairs it produced.
+    pub pairs: u64,
+    /// Time spent inside `process`, seconds.
+    pub busy_s: f64,
+    /// Input samples lost before it read them (live mode).
+    pub dropped: u64,
+    /// Pairs it could not form because a part was missing (live mode).
+    pub skipped: u64,
+}
+
+/// Per-stage figures of a finished run.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RunReport {
+    /// The flow stage.
+    pub flow: StageReport,
+    /// The rigidity stage.
+    pub rigidity: StageReport,
+    /// The pose stage.
+    pub pose: StageReport,
+    /// The sink (pairs received; busy = writing).
+    pub sink: StageReport,
+}
+
+impl RunReport {
+    /// Samples lost anywhere in the graph.
+    pub fn dropped(&self) -> u64 {
+        self.flow.dropped + self.rigidity.dropped + self.pose.dropped + self.sink.dropped
+    }
+}
+
+/// The source's handle: numbers and publishes frames.
+pub struct FrameOutlet {
+    publisher: Box<dyn Publisher<RgbdFrame>>,
+    next_seq: u64,
+}
+
+impl FrameOutlet {
+    /// Publishes a frame as the next in the stream (overwriting its `seq`).
+    pub fn publish(&mut self, mut frame: RgbdFrame) -> Result<(), TransportError> {
+        frame.seq = self.next_seq;
+        self.next_seq += 1;
+        self.publisher.send(&frame)
+    }
+
+    /// A frame the source could not decode: the next frame does not pair with the last.
+    pub fn skip(&mut self) {
+        self.next_seq += 1;
+    }
+
+    /// Frames numbered so far (published and skipped).
+    pub fn count(&self) -> u64 {
+        self.next_seq
+    }
+}
+
+/// Runs a stage that turns each pair of consecutive frames into one message.
+fn pair_stage<M: super::wire::Wire>(
+    name: &'static str,
+    frames: &mut dyn Subscriber<RgbdFrame>,
+    out: &mut dyn Publisher<M>,
+    mut process: impl FnMut(&RgbdFrame, &RgbdFrame) -> Result<M, StageError>,
+) -> Result<StageReport, PipelineError> {
+    let _ = name;
+    let mut report = StageReport::default();
+    let mut prev: Option<RgbdFrame> = None;
+    loop {
+        match frames.recv(POLL)? {
+            Received::Item(frame) => {
+                if let Some(f0) = prev.take() {
+                    if f0.seq + 1 == frame.seq {
+                        let started = Instant::now();
+                        let msg = process(&f0, &frame)?;
+                        report.busy_s += started.elapsed().as_secs_f64();
+                        out.send(&msg)?;
+                        report.pairs += 1;
+                    }
+                }
+                prev = Some(frame);
+            }
+            Received::End => break,
+            Received::Timeout => continue,
+        }
+    }
+    report.dropped = frames.dropped();
+    out.finish()?;
+    Ok(report)
+}
+
+/// The flow stage's loop: frames in, [`FlowPairMsg`] out.
+pub fn run_flow_stage(
+    stage: &mut FlowStage,
+    frames: &mut dyn Subscriber<RgbdFrame>,
+    out: &mut dyn Publisher<FlowPairMsg>,
+) -> Result<StageReport, PipelineError> {
+    pair_stage("flow", frames, out, |a, b| stage.process(a, b))
+}
+
+/// The rigidity stage's loop: frames in, [`RigidityMsg`] out.
+pub fn run_rigidity_stage(
+    stage: &mut RigidityStage,
+    frames: &mut dyn Subscriber<RgbdFrame>,
+    out: &mut dyn Publisher<RigidityMsg>,
+) -> Result<StageReport, PipelineError> {
+    pair_stage("rigidity", frames, out, |a, b| stage.process(a, b))
+}
+
+/// The next item of a subscriber, or `None` at the end of its stream.
+fn next<M: super::wire::Wire>(sub: &mut dyn Subscriber<M>) -> Result<Option<M>, PipelineError> {
+    next_or_idle(sub, || Ok(()))
+}
+
+/// [`next`], calling `idle` whenever a poll interval passes without a message.
+fn next_or_idle<M: super::wire::Wire>(
+    sub: &mut dyn Subscriber<M>,
+    mut idle: impl FnMut() -> Result<(), TransportError>,
+) -> Result<Option<M>, PipelineError> {
+    loop {
+        match sub.recv(POLL)? {
+            Received::Item(m) => return Ok(Some(m)),
+            Received::End => return Ok(None),
+            Received::Timeout => idle()?,
+        }
+    }
+}
+
+/// The pose stage's loop: joins each flow message with the rigidity message and the two
+/// frames of the same pair (by frame number), refines and composes.
+pub fn run_pose_stage(
+    stage: &mut PoseStage,
+    frames: &mut dyn Subscriber<RgbdFrame>,
+    flows: &mut dyn Subscriber<FlowPairMsg>,
+    rigidities: &mut dyn Subscriber<RigidityMsg>,
+    out: &mut dyn Publisher<PairMsg>,
+) -> Result<StageReport, PipelineError> {
+    let mut report = StageReport::default();
+    let mut held: VecDeque<RgbdFrame> = VecDeque::new();
+    let mut frames_done = false;
+    let mut pending_rigidity: Option<RigidityMsg> = None;
+    frames.connect()?;
+    rigidities.connect()?;
+    // While it waits for a flow, keep the late-read inputs connected (a publisher in
+    // another process may appear at any time).
+    while let Some(flow) = next_or_idle(flows, || {
+        frames.connect()?;
+        rigidities.connect()
+    })? {
+        let seq = flow.seq;
+        // The rigidity of the same pair (earlier ones were lost with their flows).
+        let mut rigidity = pending_rigidity.take();
+        while rigidity.as_ref().is_none_or(|r| r.seq < seq) {
+            match next(rigidities)? {
+                Some(r) => rigidity = Some(r),
+                None => {
+                    rigidity = None;
+                    break;
+                }
+            }
+        }
+        let rigidity = match rigidity {
+            Some(r) if r.seq == seq => r,
+            other => {
+                // Live mode lost this pair's rigidity: skip the pair, keep what came.
+                pending_rigidity = other;
+                report.skipped += 1;
+                continue;
+            }
+        };
+        // Frames seq and seq + 1.
+        held.retain(|f| f.seq >= seq);
+        while !frames_done && held.back().is_none_or(|f| f.seq < seq + 1) {
+            match next(frames)? {
+                Some(f) if f.seq >= seq => held.push_back(f),
+                Some(_) => {}
+                None => frames_done = true,
+            }
+        }
+        let f0 = held.iter().position(|f| f.seq == seq);
+        let f1 = held.iter().position(|f| f.seq == seq + 1);
+        let (Some(i0), Some(i1)) = (f0, f1) else {
+            report.skipped += 1;
+            continue;
+        };
+        let started = Instant::now();
+        let msg = stage.process(&held[i0], &held[i1], flow, &rigidity)?;
+        report.busy_s += started.elapsed().as_secs_f64();
+        out.send(&msg)?;
+        report.pairs += 1;
+    }
+    report.dropped = frames.dropped() + flows.dropped() + rigidities.dropped();
+    out.finish()?;
+    Ok(report)
+}
+
+/// Waits for a stage thread; a panic becomes [`PipelineError::Panicked`].
+fn join<T>(
+    handle: std::io::Result<std::thread::ScopedJoinHandle<'_, Result<T, PipelineError>>>,
+    name: &'static str,
+) -> Result<T, PipelineError> {
+    match handle {
+        Ok(h) => h.join().unwrap_or(Err(PipelineError::Panicked(name))),
+        Err(e) => Err(PipelineError::Edge(format!(
+            "starting the {name} thread: {e}"
+        ))),
+    }
+}
+
+/// The three processing stages of a run.
+pub struct Stages {
+    /// Optical flow.
+    pub flow: FlowStage,
+    /// Rigidity and initial pose.
+    pub rigidity: RigidityStage,
+    /// Refinement and composition.
+    pub pose: PoseStage,
+}
+
+/// Runs the whole graph in this process: the stages on their own threads, `source` on
+/// another (it publishes frames through the [`FrameOutlet`] and returns when the input
+/// ends or its `should_stop` says so: `stop` was set or a stage failed), and `sink` on the calling thread, which gets every pair in
+/// order. Returns the per-stage report, or the root cause of a failure (a stage error
+/// rather than the "publisher lost" it caused downstream).
+pub fn run_graph<S, K>(
+    transport: &Transport,
+    cfg: &GraphConfig,
+    stages: Stages,
+    stop: &AtomicBool,
+    source: S,
+    mut sink: K,
+) -> Result<RunReport, PipelineError>
+where
+    S: FnOnce(&mut FrameOutlet, &dyn Fn() -> bool) -> Result<(), PipelineError> + Send,
+    K: FnMut(PairMsg) -> Result<(), PipelineError>,
+{
+    let ch = cfg.channel();
+    let Stages {
+        flow,
+        rigidity,
+        pose,
+    } = stages;
+    // Every subscriber exists before any publisher sends (see transport's semantics).
+    let mut flow_frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
+    let mut rig_frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
+    let mut pose_frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
+    let mut pose_flows = transport.subscriber::<FlowPairMsg>(FLOWS, &ch)?;
+    let mut pose_rigs = transport.subscriber::<RigidityMsg>(RIGIDITIES, &ch)?;
+    let mut pairs = transport.subscriber::<PairMsg>(PAIRS, &ch)?;
+    let flow_out = transport.publisher::<FlowPairMsg>(FLOWS, &ch)?;
+    let rig_out = transport.publisher::<RigidityMsg>(RIGIDITIES, &ch)?;
+    let pose_out = transport.publisher::<PairMsg>(PAIRS, &ch)?;
+    let frames_out = transport.publisher::<RgbdFrame>(FRAMES, &ch)?;
+    // Connect every subscriber to its publisher before anything is sent.
+    flow_frames.connect()?;
+    rig_frames.connect()?;
+    pose_frames.connect()?;
+    pose_flows.connect()?;
+    pose_rigs.connect()?;
+    pairs.connect()?;
+    let failed = AtomicBool::new(false);
+
+    std::thread::scope(|scope| {
+        let failed = &failed;
+        let abort_on_error = move |r: Result<StageReport, PipelineError>| {
+            if r.is_err() {
+                failed.store(true, Ordering::SeqCst);
+            }
+            r
+        };
+        let flow_t = std::thread::Builder::new()
+            .name("rigidflow-flow".into())
+            .spawn_scoped(scope, move || {
+                // Owned here, so a stage that fails drops its publisher and the stages
+                // downstream see "publisher lost" instead of waiting for ever.
+                let (mut stage, mut input, mut out) = (flow, flow_frames, flow_out);
+                abort_on_error(run_flow_stage(&mut stage, input.as_mut(), out.as_mut()))
+            });
+        let rig_t = std::thread::Builder::new()
+            .name("rigidflow-rigidity".into())
+            .spawn_scoped(scope, move || {
+                let (mut stage, mut input, mut out) = (rigidity, rig_frames, rig_out);
+                abort_on_error(run_rigidity_stage(&mut stage, input.as_mut(), out.as_mut()))
+            });
+        let pose_t = std::thread::Builder::new()
+            .name("rigidflow-pose".into())
+            .spawn_scoped(scope, move || {
+                let mut stage = pose;
+                let (mut frames, mut flows, mut rigs, mut out) =
+                    (pose_frames, pose_flows, pose_rigs, pose_out);
+                abort_on_error(run_pose_stage(
+                    &mut stage,
+                    frames.as_mut(),
+                    flows.as_mut(),
+                    rigs.as_mut(),
+                    out.as_mut(),
+                ))
+            });
+        let source_t = std::thread::Builder::new()
+            .name("rigidflow-source".into())
+            .spawn_scoped(scope, move || {
+                let mut outlet = FrameOutlet {
+                    publisher: frames_out,
+                    next_seq: 0,
+                };
+                let should_stop = || stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst);
+                let r = source(&mut outlet, &should_stop);
+                match r {
+                    Ok(()) => outlet.publisher.finish().map_err(PipelineError::from),
+                    Err(e) => {
+                        failed.store(true, Ordering::SeqCst);
+                        Err(e)
+                    }
+                }
+            });
+
+        // The sink on this thread.
+        let mut sink_report = StageReport::default();
+        let sink_result = (|| -> Result<(), PipelineError> {
+            while let Some(pair) = next(pairs.as_mut())? {
+                let started = Instant::now();
+                sink(pair)?;
+                sink_report.busy_s += started.elapsed().as_secs_f64();
+                sink_report.pairs += 1;
+            }
+            sink_report.dropped = pairs.dropped();
+            Ok(())
+        })();
+        if sink_result.is_err() {
+            failed.store(true, Ordering::SeqCst);
+        }
+        // A failed sink leaves the pose stage blocked on a full channel: drop our end.
+        drop(pairs);
+
+        let source_r = join(source_t, "source");
+        let flow_r = join(flow_t, "flow");
+        let rig_r = join(rig_t, "rigidity");
+        let pose_r = join(pose_t, "pose");
+        let mut errors: Vec<PipelineError> = Vec::new();
+        let mut report = RunReport {
+            sink: sink_report,
+            ..RunReport::default()
+        };
+        if let Err(e) = source_r {
+            errors.push(e);
+        }
+        match flow_r {
+            Ok(r) => report.flow = r,
+            Err(e) => errors.push(e),
+        }
+        match rig_r {
+            Ok(r) => report.rigidity = r,
+            Err(e) => errors.push(e),
+        }
+        match pose_r {
+            Ok(r) => report.pose = r,
+            Err(e) => errors.push(e),
+        }
+        if let Err(e) = sink_result {
+            errors.push(e);
+        }
+        // The root cause first: a stage's own error, not the echoes it caused.
+        errors.sort_by_key(|e| e.is_echo());
+        match errors.into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(report),
+        }
+    })
+}

@@ -1,0 +1,138 @@
+//! The stage graph end to end (issue 7): the output MCAP is byte-identical across runs,
+//! transports (iceoryx2 shared memory vs in-process) and thread counts, every pair is
+//! there, and SIGINT in the middle of a run leaves a valid, indexed MCAP with every pair
+//! finished before the signal (exit 3).
+
+mod common;
+use common::*;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn synth(out: &Path, frames: &str, size: (&str, &str)) {
+    let run = rigidflow(&[
+        "synth",
+        "--preset",
+        "high",
+        "--seed",
+        "41",
+        "--frames",
+        frames,
+        "--width",
+        size.0,
+        "--height",
+        size.1,
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+}
+
+fn process(input: &Path, out: &Path, extra: &[&str]) -> Run {
+    let args = [
+        "process",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    let run = rigidflow(&[&args[..], extra].concat());
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    run
+}
+
+/// Default runs (iceoryx2, RTN, DIS) twice, `--transport local`, and one worker thread
+/// give the same bytes; an independent reader finds every pair (5 frames → 4 pairs).
+#[test]
+fn output_is_byte_identical_across_runs_transports_and_threads() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("in.mcap");
+    synth(&log, "5", ("160", "120"));
+    let runs = [
+        ("default-1", vec![]),
+        ("default-2", vec![]),
+        ("local", vec!["--transport", "local"]),
+        ("one-thread", vec!["--threads", "1"]),
+        (
+            "one-thread-local",
+            vec!["--threads", "1", "--transport", "local"],
+        ),
+    ];
+    let mut outputs = Vec::new();
+    for (name, extra) in &runs {
+        let out = dir.path().join(format!("{name}.mcap"));
+        let run = process(&log, &out, extra);
+        assert!(run.stderr.contains("dropped 0"), "{name}: {}", run.stderr);
+        outputs.push((name, std::fs::read(&out).unwrap()));
+    }
+    for (name, bytes) in &outputs[1..] {
+        assert!(
+            bytes == &outputs[0].1,
+            "{name} differs from the first default run"
+        );
+    }
+    let summary = read_with_python(&dir.path().join("default-1.mcap"), &dir.path().join("py"));
+    for topic in [
+        "/rigidflow/camera_motion",
+        "/rigidflow/rigidity",
+        "/rigidflow/stats",
+    ] {
+        assert_eq!(py_messages(&summary, topic).len(), 4, "{topic}");
+    }
+}
+
+/// SIGINT after a few pairs: exit 3, and the output is a complete MCAP (summary and chunk
+/// index present) whose pairs are the ones finished, numbered 0..n without a gap.
+#[test]
+fn sigint_mid_run_leaves_a_valid_indexed_mcap() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("long.mcap");
+    synth(&log, "120", ("320", "240"));
+    let out = dir.path().join("out.mcap");
+    let child = Command::new(env!("CARGO_BIN_EXE_rigidflow"))
+        .args([
+            "process",
+            log.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start rigidflow");
+    // Let it get going (the RTN model loads first), then interrupt.
+    std::thread::sleep(Duration::from_secs(4));
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .expect("kill -INT");
+    assert!(kill.success());
+    let started = Instant::now();
+    let result = child.wait_with_output().expect("wait for rigidflow");
+    let stderr = String::from_utf8_lossy(&result.stderr);
+    assert!(
+        started.elapsed() < Duration::from_secs(30),
+        "took {:?} to stop after SIGINT",
+        started.elapsed()
+    );
+    assert_eq!(result.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let summary = read_with_python(&out, &dir.path().join("py"));
+    assert!(
+        summary["summary"]["chunk_indexes"].as_u64().unwrap_or(0) > 0,
+        "no index: {}",
+        summary["summary"]
+    );
+    let stats = py_messages(&summary, "/rigidflow/stats");
+    assert!(
+        !stats.is_empty() && stats.len() < 119,
+        "{} pairs: the signal should land mid-run",
+        stats.len()
+    );
+    for (i, s) in stats.iter().enumerate() {
+        assert_eq!(s["fields"]["pair_index"].as_u64(), Some(i as u64));
+    }
+    for topic in ["/rigidflow/camera_motion", "/rigidflow/scene_flow"] {
+        assert_eq!(py_messages(&summary, topic).len(), stats.len(), "{topic}");
+    }
+}
