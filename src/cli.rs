@@ -44,6 +44,14 @@ pub enum Command {
     /// Estimate rigidity, camera motion, ego-motion flow, projected scene flow and 3D
     /// scene flow for every consecutive frame pair of an RGB-D log.
     Process(ProcessArgs),
+    /// Run the stages live: a recorded log replayed at its own rate (--from IN.mcap
+    /// --realtime) or frames published by another process (--listen); bounded latency,
+    /// dropped frames counted, results published for other processes and optionally
+    /// recorded.
+    Live(LiveArgs),
+    /// Run one stage of the graph (flow, rigidity or pose) as its own process against
+    /// the shared-memory services of a run (see `process --processes`).
+    Stage(StageArgs),
     /// Dense optical flow between two images (DIS with variational refinement), as
     /// Middlebury .flo, with an optional colour-coded PNG and a timing mode.
     Flow(FlowArgs),
@@ -416,6 +424,72 @@ pub struct ProcessArgs {
     /// Chunk compression of the output.
     #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
     pub compression: OutputCompression,
+    /// Run the flow, rigidity and pose stages as separate `rigidflow stage` processes on
+    /// iceoryx2 shared memory (the output is the same bytes).
+    #[arg(long, conflicts_with = "transport")]
+    pub processes: bool,
+}
+
+/// `rigidflow live`.
+#[derive(Debug, Args)]
+pub struct LiveArgs {
+    /// Replay this recorded log as the camera (default: the built-in sample).
+    #[arg(long, value_name = "IN.mcap", conflicts_with = "listen")]
+    pub from: Option<PathBuf>,
+    /// With --from: publish frames at the log's own rate (else as fast as it reads).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Take frames from another process: it publishes `RgbdFrame` samples on the iceoryx2
+    /// service `rigidflow/<RUN_ID>/input/frame` (see examples/live_publisher.rs).
+    #[arg(long)]
+    pub listen: bool,
+    /// Name of this live run: its services are `rigidflow/<RUN_ID>/...`; results go out
+    /// on `rigidflow/<RUN_ID>/pairs/pair` (see examples/live_subscriber.rs).
+    #[arg(long, default_value = "live")]
+    pub run_id: String,
+    /// Also record the results into this MCAP.
+    #[arg(short, long, value_name = "OUT.mcap")]
+    pub output: Option<PathBuf>,
+    /// Stage settings (the transport is always iceoryx2 with --listen).
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+    /// Stream selection (with --from).
+    #[command(flatten)]
+    pub stream: StreamArgs,
+    /// Intrinsics instead of the log's CameraInfo (with --from).
+    #[command(flatten)]
+    pub intrinsics: IntrinsicsArgs,
+}
+
+/// Which stage `rigidflow stage` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StageName {
+    /// Forward and backward optical flow.
+    Flow,
+    /// RTN rigidity and initial pose (or ground truth, or none).
+    Rigidity,
+    /// Refinement and composition.
+    Pose,
+}
+
+/// `rigidflow stage`.
+#[derive(Debug, Args)]
+pub struct StageArgs {
+    /// The stage to run.
+    #[arg(value_enum)]
+    pub name: StageName,
+    /// The run whose services to join (printed by `process --processes`).
+    #[arg(long)]
+    pub run_id: String,
+    /// The input log, for stages that read ground truth from it (--flow gt, --rigidity gt).
+    #[arg(long, value_name = "IN.mcap")]
+    pub input: Option<PathBuf>,
+    /// Live channels (drop the oldest) instead of offline ones (block).
+    #[arg(long)]
+    pub live: bool,
+    /// Stage settings (must match the other stages of the run).
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
 }
 
 /// `rigidflow eval`.
@@ -513,4 +587,68 @@ pub struct TrainArgs {
     /// validation).
     #[arg(long, value_name = "N", default_value_t = 24)]
     pub validation_pairs: usize,
+}
+
+/// The command-line spelling of a value-enum value.
+fn value_name<T: clap::ValueEnum>(v: &T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
+
+impl PipelineArgs {
+    /// These settings as command-line flags, for the stage processes that
+    /// `process --processes` starts (they must run with the parent's settings).
+    pub fn to_cli_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--flow".into(),
+            value_name(&self.flow),
+            "--preset".into(),
+            value_name(&self.dis.preset),
+            "--rigidity".into(),
+            value_name(&self.rigidity),
+            "--pose".into(),
+            value_name(&self.pose),
+            "--ransac-seed".into(),
+            self.ransac_seed.to_string(),
+        ];
+        let d = &self.dis;
+        let overrides: [(&str, Option<String>); 8] = [
+            ("--patch-size", d.patch_size.map(|v| v.to_string())),
+            ("--patch-stride", d.patch_stride.map(|v| v.to_string())),
+            ("--finest-scale", d.finest_scale.map(|v| v.to_string())),
+            ("--gd-iterations", d.gd_iterations.map(|v| v.to_string())),
+            (
+                "--variational-iterations",
+                d.variational_iterations.map(|v| v.to_string()),
+            ),
+            (
+                "--variational-alpha",
+                d.variational_alpha.map(|v| v.to_string()),
+            ),
+            (
+                "--variational-delta",
+                d.variational_delta.map(|v| v.to_string()),
+            ),
+            (
+                "--variational-gamma",
+                d.variational_gamma.map(|v| v.to_string()),
+            ),
+        ];
+        for (flag, value) in overrides {
+            if let Some(v) = value {
+                a.extend([flag.to_string(), v]);
+            }
+        }
+        if let Some(m) = &self.model {
+            a.extend(["--model".into(), m.to_string_lossy().into_owned()]);
+        }
+        if self.no_rigidity_check {
+            a.push("--no-rigidity-check".into());
+        }
+        if let Some(t) = self.threads {
+            a.extend(["--threads".into(), t.to_string()]);
+        }
+        a
+    }
 }

@@ -17,6 +17,8 @@ fn main() -> ExitCode {
         Some(Command::Import(args)) => commands::import::run(args),
         Some(Command::Synth(args)) => commands::synth::run(args),
         Some(Command::Process(args)) => commands::process::run(args),
+        Some(Command::Live(args)) => commands::live::run(args),
+        Some(Command::Stage(args)) => commands::stage::run(args),
         Some(Command::Eval(args)) => commands::eval::run(args),
         Some(Command::Flow(args)) => commands::flow::run(args),
         Some(Command::Train(args)) => commands::train::run(args),

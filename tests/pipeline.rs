@@ -40,8 +40,8 @@ fn process(input: &Path, out: &Path, extra: &[&str]) -> Run {
     run
 }
 
-/// Default runs (iceoryx2, RTN, DIS) twice, `--transport local`, and one worker thread
-/// give the same bytes; an independent reader finds every pair (5 frames → 4 pairs).
+/// Default runs (iceoryx2, RTN, DIS) twice, `--transport local`, one worker thread, and
+/// one process per stage (`--processes`) give the same bytes; an independent reader finds every pair (5 frames → 4 pairs).
 #[test]
 fn output_is_byte_identical_across_runs_transports_and_threads() {
     let dir = tempfile::tempdir().unwrap();
@@ -62,6 +62,7 @@ fn output_is_byte_identical_across_runs_transports_and_threads() {
         let out = dir.path().join(format!("{name}.mcap"));
         let run = process(&log, &out, extra);
         assert!(run.stderr.contains("dropped 0"), "{name}: {}", run.stderr);
+        assert!(run.stdout.contains("4 pairs"), "{name}: {}", run.stdout);
         outputs.push((name, std::fs::read(&out).unwrap()));
     }
     for (name, bytes) in &outputs[1..] {
@@ -134,5 +135,50 @@ fn sigint_mid_run_leaves_a_valid_indexed_mcap() {
     }
     for topic in ["/rigidflow/camera_motion", "/rigidflow/scene_flow"] {
         assert_eq!(py_messages(&summary, topic).len(), stats.len(), "{topic}");
+    }
+}
+
+/// `live --from LOG --realtime -o OUT`: the pairs it reports are the pairs recorded, each
+/// with its latency counted, and a second live run with the same run id starts cleanly
+/// after the first (its shared memory is gone).
+#[test]
+fn live_replay_records_what_it_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("in.mcap");
+    synth(&log, "8", ("160", "120"));
+    for attempt in 0..2 {
+        let out = dir.path().join(format!("live{attempt}.mcap"));
+        let run = rigidflow(&[
+            "live",
+            "--from",
+            log.to_str().unwrap(),
+            "--realtime",
+            "--rigidity",
+            "none",
+            "--run-id",
+            "pipeline-test-live",
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(run.code, 0, "{}", run.stderr);
+        let line = run
+            .stdout
+            .lines()
+            .find(|l| l.starts_with("live:"))
+            .expect("summary");
+        let pairs: usize = line["live: ".len()..]
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(pairs >= 1 && line.contains("of 7 pairs"), "{line}");
+        assert!(line.contains("latency p50"), "{line}");
+        let summary = read_with_python(&out, &dir.path().join(format!("py{attempt}")));
+        assert_eq!(
+            py_messages(&summary, "/rigidflow/stats").len(),
+            pairs,
+            "{line}"
+        );
     }
 }

@@ -4,8 +4,10 @@ pub mod eval;
 pub mod flow;
 pub mod import;
 pub mod inspect;
+pub mod live;
 pub mod process;
 pub mod sample;
+pub mod stage;
 pub mod synth;
 pub mod train;
 

@@ -56,7 +56,6 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let pipeline = &args.pipeline;
     set_threads(pipeline.threads)?;
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
-    let transport = open_transport(pipeline.transport)?;
 
     let mut writer = LogWriter::create(&output, args.compression)?;
     let pairs_total = streams.pairs.len().saturating_sub(1) as u64;
@@ -66,39 +65,47 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let mut skipped_frames = 0u64;
     let mut notes = Notes::default();
     let source_bar = bar.clone();
-    let result = graph::run_graph(
-        &transport,
-        &GraphConfig::offline(),
-        stages,
-        &stop,
-        |outlet, should_stop| {
-            for item in RgbdReader::new(&reader, &streams).map_err(edge)? {
-                if should_stop() {
+    let source = |outlet: &mut graph::FrameOutlet, should_stop: &dyn Fn() -> bool| {
+        for item in RgbdReader::new(&reader, &streams).map_err(edge)? {
+            if should_stop() {
+                break;
+            }
+            match item {
+                Ok(frame) => outlet.publish(frame)?,
+                Err(e @ LogError::Damaged { .. }) => {
+                    data_loss = Some(e.to_string());
                     break;
                 }
-                match item {
-                    Ok(frame) => outlet.publish(frame)?,
-                    Err(e @ LogError::Damaged { .. }) => {
-                        data_loss = Some(e.to_string());
-                        break;
-                    }
-                    Err(e) => {
-                        // A frame that cannot be decoded breaks the chain of pairs; go on.
-                        source_bar.suspend(|| eprintln!("rigidflow: skipping a frame: {e}"));
-                        skipped_frames += 1;
-                        outlet.skip();
-                    }
+                Err(e) => {
+                    // A frame that cannot be decoded breaks the chain of pairs; go on.
+                    source_bar.suspend(|| eprintln!("rigidflow: skipping a frame: {e}"));
+                    skipped_frames += 1;
+                    outlet.skip();
                 }
             }
-            Ok(())
-        },
-        |pair| {
-            notes.observe(&pair, &bar);
-            write_pair(&mut writer, &pair, &sources).map_err(edge)?;
-            bar.inc(1);
-            Ok(())
-        },
-    );
+        }
+        Ok(())
+    };
+    let sink = |pair: PairMsg| {
+        notes.observe(&pair, &bar);
+        write_pair(&mut writer, &pair, &sources).map_err(edge)?;
+        bar.inc(1);
+        Ok(())
+    };
+    let result = if args.processes {
+        drop(stages);
+        run_in_processes(pipeline, &input, &stop, source, sink)
+    } else {
+        let transport = open_transport(pipeline.transport)?;
+        graph::run_graph(
+            &transport,
+            &GraphConfig::offline(),
+            stages,
+            &stop,
+            source,
+            sink,
+        )
+    };
     bar.finish_and_clear();
     let report = match result {
         Ok(r) => r,
@@ -126,6 +133,80 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         return Ok(Outcome::DataLoss);
     }
     Ok(Outcome::Complete)
+}
+
+/// The offline graph with each stage a `rigidflow stage` child process on iceoryx2
+/// shared memory; source and sink stay here. A child that exits early is reported, and
+/// the children are stopped when the run fails.
+fn run_in_processes<S, K>(
+    pipeline: &PipelineArgs,
+    input: &Path,
+    stop: &AtomicBool,
+    source: S,
+    sink: K,
+) -> Result<RunReport, PipelineError>
+where
+    S: FnOnce(&mut graph::FrameOutlet, &dyn Fn() -> bool) -> Result<(), PipelineError> + Send,
+    K: FnMut(PairMsg) -> Result<(), PipelineError>,
+{
+    let run_id = shm::new_run_id();
+    let transport = Transport::iceoryx2(&run_id)?;
+    let exe = std::env::current_exe().map_err(edge)?;
+    let mut children = Vec::new();
+    for name in ["flow", "rigidity", "pose"] {
+        let child = std::process::Command::new(&exe)
+            .arg("stage")
+            .arg(name)
+            .args(["--run-id", &run_id])
+            .arg("--input")
+            .arg(input)
+            .args(pipeline.to_cli_args())
+            .stdin(std::process::Stdio::null())
+            .spawn()
+            .map_err(|e| edge(format!("starting the {name} stage process: {e}")))?;
+        eprintln!(
+            "rigidflow: stage {name}: process {} (run {run_id})",
+            child.id()
+        );
+        children.push((name, child));
+    }
+    let mut alive = || -> Result<(), PipelineError> {
+        for (name, child) in children.iter_mut() {
+            if let Ok(Some(status)) = child.try_wait() {
+                return Err(edge(format!(
+                    "the {name} stage process exited early ({status})"
+                )));
+            }
+        }
+        Ok(())
+    };
+    let result = graph::run_edges(
+        &transport,
+        &GraphConfig::offline(),
+        stop,
+        &mut alive,
+        source,
+        sink,
+    );
+    let mut failures = Vec::new();
+    for (name, mut child) in children {
+        if result.is_err() {
+            let _ = child.kill();
+        }
+        match child.wait() {
+            Ok(status) if status.success() || result.is_err() => {}
+            Ok(status) => failures.push(format!("the {name} stage process ended with {status}")),
+            Err(e) => failures.push(format!("waiting for the {name} stage process: {e}")),
+        }
+    }
+    let sink_report = result?;
+    if !failures.is_empty() {
+        return Err(edge(failures.join("; ")));
+    }
+    Ok(RunReport {
+        sink: sink_report,
+        ..RunReport::default()
+    })
 }
 
 /// `IN.rigidflow.mcap` beside the input.
@@ -209,20 +290,62 @@ pub fn build_stages(
             );
         }
     }
-    let flow: Box<dyn PairFlow> = match args.flow {
-        FlowArg::Dis => Box::new(
+    let stages = Stages {
+        flow: flow_stage(args, Some(reader))?,
+        rigidity: rigidity_stage(args, Some(reader))?,
+        pose: pose_stage(args),
+    };
+    let sources = Sources {
+        flow: match args.flow {
+            FlowArg::Dis => "dis",
+            FlowArg::Gt => "gt",
+        },
+        rigidity: rigidity_name(args.rigidity),
+        pose: args.pose.name(),
+    };
+    Ok((stages, sources))
+}
+
+/// The name of a rigidity source in `PairStats.rigidity_source`.
+pub fn rigidity_name(rigidity: RigidityArg) -> &'static str {
+    match rigidity {
+        RigidityArg::Rtn => "rtn",
+        RigidityArg::Gt => "gt",
+        RigidityArg::None => "none",
+    }
+}
+
+/// The flow stage for the settings; ground-truth flow reads `reader`.
+pub fn flow_stage(args: &PipelineArgs, reader: Option<&LogReader>) -> anyhow::Result<FlowStage> {
+    let flow: Box<dyn PairFlow> = match (args.flow, reader) {
+        (FlowArg::Dis, _) => Box::new(
             crate::flow::DisOpticalFlow::with_params(args.dis.params())
                 .context("DIS parameters")?,
         ),
-        FlowArg::Gt => Box::new(GroundTruthFlow::new(reader)?),
+        (FlowArg::Gt, Some(reader)) => Box::new(GroundTruthFlow::new(reader)?),
+        (FlowArg::Gt, None) => anyhow::bail!("--flow gt needs the input log"),
     };
-    let rigidity = match args.rigidity {
-        RigidityArg::Rtn => RigiditySource::Rtn(Box::new(load_model(args.model.as_deref())?)),
-        RigidityArg::Gt => {
+    Ok(FlowStage::new(flow))
+}
+
+/// The rigidity stage for the settings; ground-truth rigidity reads `reader`.
+pub fn rigidity_stage(
+    args: &PipelineArgs,
+    reader: Option<&LogReader>,
+) -> anyhow::Result<RigidityStage> {
+    let source = match (args.rigidity, reader) {
+        (RigidityArg::Rtn, _) => RigiditySource::Rtn(Box::new(load_model(args.model.as_deref())?)),
+        (RigidityArg::Gt, Some(reader)) => {
             RigiditySource::GroundTruth(Box::new(AuxReader::new(reader, &[topics::GT_RIGIDITY])?))
         }
-        RigidityArg::None => RigiditySource::None,
+        (RigidityArg::Gt, None) => anyhow::bail!("--rigidity gt needs the input log"),
+        (RigidityArg::None, _) => RigiditySource::None,
     };
+    Ok(RigidityStage::new(source))
+}
+
+/// The pose stage for the settings.
+pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
     let mut pose = PoseConfig {
         method: args.pose,
         // The geometric check is for a learned mask; ground truth stays as it is.
@@ -231,20 +354,7 @@ pub fn build_stages(
         ..PoseConfig::default()
     };
     pose.ransac.seed = args.ransac_seed;
-    let sources = Sources {
-        flow: match args.flow {
-            FlowArg::Dis => "dis",
-            FlowArg::Gt => "gt",
-        },
-        rigidity: rigidity.name(),
-        pose: args.pose.name(),
-    };
-    let stages = Stages {
-        flow: FlowStage::new(flow),
-        rigidity: RigidityStage::new(rigidity),
-        pose: PoseStage::new(pose),
-    };
-    Ok((stages, sources))
+    PoseStage::new(pose)
 }
 
 /// Counts of the notes the pose stage left on pairs.

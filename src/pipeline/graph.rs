@@ -89,11 +89,12 @@ impl GraphConfig {
         }
     }
 
-    /// Live: one sample in flight per hop; a stage that falls behind loses the oldest.
+    /// Live: a stage that falls behind loses the oldest samples (counted); `live`
+    /// admits at most two pairs (four frames) at a time, which this depth holds.
     pub fn live() -> Self {
         Self {
             mode: Mode::Live,
-            depth: 2,
+            depth: 6,
         }
     }
 
@@ -302,6 +303,58 @@ pub fn run_pose_stage(
     Ok(report)
 }
 
+/// Starts the source on its own thread: it publishes through a [`FrameOutlet`] until the
+/// input ends or it should stop (signal, or `failed`), then ends the stream.
+fn spawn_source<'scope, 'env, S>(
+    scope: &'scope std::thread::Scope<'scope, 'env>,
+    frames_out: Box<dyn Publisher<RgbdFrame>>,
+    stop: &'env AtomicBool,
+    failed: &'env AtomicBool,
+    source: S,
+) -> std::io::Result<std::thread::ScopedJoinHandle<'scope, Result<(), PipelineError>>>
+where
+    S: FnOnce(&mut FrameOutlet, &dyn Fn() -> bool) -> Result<(), PipelineError> + Send + 'scope,
+{
+    std::thread::Builder::new()
+        .name("rigidflow-source".into())
+        .spawn_scoped(scope, move || {
+            let mut outlet = FrameOutlet {
+                publisher: frames_out,
+                next_seq: 0,
+            };
+            let should_stop = || stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst);
+            match source(&mut outlet, &should_stop) {
+                Ok(()) => outlet.publisher.finish().map_err(PipelineError::from),
+                Err(e) => {
+                    failed.store(true, Ordering::SeqCst);
+                    Err(e)
+                }
+            }
+        })
+}
+
+/// Hands every pair to `sink` in order until the stream ends.
+fn sink_loop<K>(
+    pairs: &mut dyn Subscriber<PairMsg>,
+    sink: &mut K,
+) -> (StageReport, Result<(), PipelineError>)
+where
+    K: FnMut(PairMsg) -> Result<(), PipelineError>,
+{
+    let mut report = StageReport::default();
+    let result = (|| -> Result<(), PipelineError> {
+        while let Some(pair) = next(pairs)? {
+            let started = Instant::now();
+            sink(pair)?;
+            report.busy_s += started.elapsed().as_secs_f64();
+            report.pairs += 1;
+        }
+        Ok(())
+    })();
+    report.dropped = pairs.dropped();
+    (report, result)
+}
+
 /// Waits for a stage thread; a panic becomes [`PipelineError::Panicked`].
 fn join<T>(
     handle: std::io::Result<std::thread::ScopedJoinHandle<'_, Result<T, PipelineError>>>,
@@ -404,36 +457,9 @@ where
                     out.as_mut(),
                 ))
             });
-        let source_t = std::thread::Builder::new()
-            .name("rigidflow-source".into())
-            .spawn_scoped(scope, move || {
-                let mut outlet = FrameOutlet {
-                    publisher: frames_out,
-                    next_seq: 0,
-                };
-                let should_stop = || stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst);
-                let r = source(&mut outlet, &should_stop);
-                match r {
-                    Ok(()) => outlet.publisher.finish().map_err(PipelineError::from),
-                    Err(e) => {
-                        failed.store(true, Ordering::SeqCst);
-                        Err(e)
-                    }
-                }
-            });
-
+        let source_t = spawn_source(scope, frames_out, stop, failed, source);
         // The sink on this thread.
-        let mut sink_report = StageReport::default();
-        let sink_result = (|| -> Result<(), PipelineError> {
-            while let Some(pair) = next(pairs.as_mut())? {
-                let started = Instant::now();
-                sink(pair)?;
-                sink_report.busy_s += started.elapsed().as_secs_f64();
-                sink_report.pairs += 1;
-            }
-            sink_report.dropped = pairs.dropped();
-            Ok(())
-        })();
+        let (sink_report, sink_result) = sink_loop(pairs.as_mut(), &mut sink);
         if sink_result.is_err() {
             failed.store(true, Ordering::SeqCst);
         }
@@ -468,6 +494,142 @@ where
             errors.push(e);
         }
         // The root cause first: a stage's own error, not the echoes it caused.
+        errors.sort_by_key(|e| e.is_echo());
+        match errors.into_iter().next() {
+            Some(e) => Err(e),
+            None => Ok(report),
+        }
+    })
+}
+
+/// How long the multi-process layout waits for the other processes at start-up.
+pub const STARTUP_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// One stage of the graph, for the one-stage-per-process layout.
+pub enum OneStage {
+    /// Optical flow.
+    Flow(FlowStage),
+    /// Rigidity and initial pose.
+    Rigidity(RigidityStage),
+    /// Refinement and composition.
+    Pose(PoseStage),
+}
+
+/// Waits until `sub`'s topic has a publisher, then connects to it.
+fn connect_when_published<M: super::wire::Wire>(
+    sub: &mut dyn Subscriber<M>,
+    what: &str,
+    stop: &AtomicBool,
+) -> Result<(), PipelineError> {
+    let started = Instant::now();
+    while sub.publisher_count() == 0 {
+        if stop.load(Ordering::SeqCst) {
+            return Err(PipelineError::Edge(format!(
+                "stopped while waiting for {what}"
+            )));
+        }
+        if started.elapsed() > STARTUP_TIMEOUT {
+            return Err(PipelineError::Edge(format!(
+                "no publisher of {what} after {} s: is the rest of the run started?",
+                STARTUP_TIMEOUT.as_secs()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    sub.connect()?;
+    Ok(())
+}
+
+/// Runs one stage against the services of a run whose other parts live in other
+/// processes (`rigidflow stage`). Start-up order, which makes sure no sample is sent
+/// before every subscriber is connected: subscribe to the inputs, wait for their
+/// publishers and connect, then publish the output and wait for its subscriber.
+pub fn run_one_stage(
+    transport: &Transport,
+    cfg: &GraphConfig,
+    stage: OneStage,
+    stop: &AtomicBool,
+) -> Result<StageReport, PipelineError> {
+    let ch = cfg.channel();
+    let wait_out = |count: Result<(), TransportError>| count.map_err(PipelineError::from);
+    match stage {
+        OneStage::Flow(mut stage) => {
+            let mut frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
+            connect_when_published(frames.as_mut(), "frames", stop)?;
+            let mut out = transport.publisher::<FlowPairMsg>(FLOWS, &ch)?;
+            wait_out(out.wait_for_subscribers(1, STARTUP_TIMEOUT))?;
+            run_flow_stage(&mut stage, frames.as_mut(), out.as_mut())
+        }
+        OneStage::Rigidity(mut stage) => {
+            let mut frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
+            connect_when_published(frames.as_mut(), "frames", stop)?;
+            let mut out = transport.publisher::<RigidityMsg>(RIGIDITIES, &ch)?;
+            wait_out(out.wait_for_subscribers(1, STARTUP_TIMEOUT))?;
+            run_rigidity_stage(&mut stage, frames.as_mut(), out.as_mut())
+        }
+        OneStage::Pose(mut stage) => {
+            let mut frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
+            let mut flows = transport.subscriber::<FlowPairMsg>(FLOWS, &ch)?;
+            let mut rigs = transport.subscriber::<RigidityMsg>(RIGIDITIES, &ch)?;
+            connect_when_published(frames.as_mut(), "frames", stop)?;
+            connect_when_published(flows.as_mut(), "flows", stop)?;
+            connect_when_published(rigs.as_mut(), "rigidities", stop)?;
+            let mut out = transport.publisher::<PairMsg>(PAIRS, &ch)?;
+            wait_out(out.wait_for_subscribers(1, STARTUP_TIMEOUT))?;
+            run_pose_stage(
+                &mut stage,
+                frames.as_mut(),
+                flows.as_mut(),
+                rigs.as_mut(),
+                out.as_mut(),
+            )
+        }
+    }
+}
+
+/// The source and the sink of a run whose stages are other processes: publishes the
+/// frames once every stage is connected (the pairs publisher exists only after the pose
+/// stage connected its inputs, which exist only after theirs), and gets the pairs in
+/// order. `alive` is polled while waiting, so a child that died at start-up is reported.
+pub fn run_edges<S, K>(
+    transport: &Transport,
+    cfg: &GraphConfig,
+    stop: &AtomicBool,
+    alive: &mut dyn FnMut() -> Result<(), PipelineError>,
+    source: S,
+    mut sink: K,
+) -> Result<StageReport, PipelineError>
+where
+    S: FnOnce(&mut FrameOutlet, &dyn Fn() -> bool) -> Result<(), PipelineError> + Send,
+    K: FnMut(PairMsg) -> Result<(), PipelineError>,
+{
+    let ch = cfg.channel();
+    let mut pairs = transport.subscriber::<PairMsg>(PAIRS, &ch)?;
+    let frames_out = transport.publisher::<RgbdFrame>(FRAMES, &ch)?;
+    let started = Instant::now();
+    while pairs.publisher_count() == 0 || frames_out.subscriber_count()? < 3 {
+        alive()?;
+        if stop.load(Ordering::SeqCst) || started.elapsed() > STARTUP_TIMEOUT {
+            return Err(PipelineError::Edge(
+                "the stage processes did not connect (stopped or timed out)".into(),
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    pairs.connect()?;
+    let failed = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let source_t = spawn_source(scope, frames_out, stop, &failed, source);
+        let (report, sink_result) = sink_loop(pairs.as_mut(), &mut sink);
+        if sink_result.is_err() {
+            failed.store(true, Ordering::SeqCst);
+        }
+        drop(pairs);
+        let source_r = join(source_t, "source");
+        let mut errors: Vec<PipelineError> = [source_r.err(), sink_result.err()]
+            .into_iter()
+            .flatten()
+            .collect();
         errors.sort_by_key(|e| e.is_echo());
         match errors.into_iter().next() {
             Some(e) => Err(e),

@@ -228,6 +228,10 @@ pub trait Subscriber<M: Wire>: Send {
     fn connect(&mut self) -> Result<(), TransportError> {
         Ok(())
     }
+    /// Publishers on the topic now (in process: always 1, the runner made it).
+    fn publisher_count(&self) -> usize {
+        1
+    }
 }
 
 /// The transport of a pipeline run: cheap to clone and usable from any thread

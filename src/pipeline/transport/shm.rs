@@ -241,6 +241,19 @@ impl ShmHub {
             })
     }
 
+    /// Publishers of `M` on `topic` now, without opening a port (start-up of the
+    /// multi-process layout: a stage creates its publisher once its inputs are connected).
+    pub fn publisher_count<M: Wire>(
+        &self,
+        topic: &str,
+        cfg: &ChannelConfig,
+    ) -> Result<usize, TransportError> {
+        Ok(self
+            .service::<M>(topic, cfg)?
+            .dynamic_config()
+            .number_of_publishers())
+    }
+
     /// A publisher of `M` on `topic`.
     pub fn publisher<M: Wire>(
         &self,
@@ -616,6 +629,10 @@ impl<M: Wire> ShmSubscriber<M> {
 }
 
 impl<M: Wire> Subscriber<M> for ShmSubscriber<M> {
+    fn publisher_count(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
     fn connect(&mut self) -> Result<(), TransportError> {
         // `has_samples` updates the subscriber's connections as a side effect.
         self.port

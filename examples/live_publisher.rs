@@ -1,0 +1,48 @@
+//! Publishes RGB-D frames into a running `rigidflow live --listen` (the camera side of
+//! the live pipeline), here from a recorded log at its own rate. Copy this into any
+//! program that has frames: build a `rigidflow::frame::RgbdFrame` (colour RGB8, depth in
+//! metres with 0 = invalid, intrinsics, stamp) and send it on the run's `input` topic.
+//!
+//!     rigidflow live --listen --run-id cam0 &
+//!     cargo run --release --example live_publisher -- LOG.mcap cam0
+
+use std::time::{Duration, Instant};
+
+use rigidflow::frame::RgbdFrame;
+use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::{LogReader, RgbdOptions};
+use rigidflow::pipeline::graph::GraphConfig;
+use rigidflow::pipeline::transport::Transport;
+
+fn main() -> anyhow::Result<()> {
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let mut args = std::env::args().skip(1);
+    let log_path: std::path::PathBuf = args
+        .next()
+        .ok_or_else(|| anyhow::anyhow!("usage: live_publisher LOG.mcap [RUN_ID]"))?
+        .into();
+    let run_id = args.next().unwrap_or_else(|| "live".into());
+    let reader = LogReader::open(&log_path)?;
+    let log = scan(&reader, |_| {})?;
+    let streams = log.rgbd_streams(&log_path, &RgbdOptions::default())?;
+    // The live pipeline's channel settings: every side of a service must use the same.
+    let transport = Transport::iceoryx2(&run_id)?;
+    let mut publisher =
+        transport.publisher::<RgbdFrame>("input", &GraphConfig::live().channel())?;
+    publisher.wait_for_subscribers(1, Duration::from_secs(30))?;
+    let mut clock: Option<(Instant, u64)> = None;
+    let mut sent = 0;
+    for frame in RgbdReader::new(&reader, &streams)? {
+        let frame = frame?;
+        let (t0, s0) = *clock.get_or_insert((Instant::now(), frame.stamp_ns));
+        let due = t0 + Duration::from_nanos(frame.stamp_ns.saturating_sub(s0));
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        publisher.send(&frame)?;
+        sent += 1;
+    }
+    publisher.finish()?;
+    println!("published {sent} frames on rigidflow/{run_id}/input/frame");
+    Ok(())
+}

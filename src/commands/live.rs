@@ -1,0 +1,267 @@
+//! `rigidflow live`: the stage graph fed in real time, with live channels (bounded
+//! latency: a stage that falls behind loses the oldest samples, counted; nothing queues
+//! without bound). Frames come from a recorded log replayed at its own rate
+//! (`--from IN.mcap --realtime`) or from another process publishing `RgbdFrame` samples
+//! on the iceoryx2 service `rigidflow/<RUN_ID>/input/frame` (`--listen`, see
+//! examples/live_publisher.rs). Results go out on `rigidflow/<RUN_ID>/pairs/pair` for
+//! other processes (examples/live_subscriber.rs) and, with `-o`, into an MCAP. The
+//! per-pair end-to-end latency (frame t+1 available → pair result out) is reported as
+//! p50/p99 at the end; it is wall-clock, so it goes to stderr only.
+
+use std::collections::HashMap;
+use std::sync::atomic::Ordering;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+
+use super::Outcome;
+use crate::cli::{LiveArgs, TransportArg};
+use crate::frame::RgbdFrame;
+use crate::log::rgbd::{scan, RgbdReader};
+use crate::log::{LogError, LogReader, LogWriter, OutputCompression};
+use crate::pipeline::graph::{self, FrameOutlet, GraphConfig, PipelineError};
+use crate::pipeline::transport::{Received, Transport};
+use crate::pipeline::wire::PairMsg;
+
+/// Topic on which `--listen` takes frames from another process.
+pub const INPUT: &str = "input";
+
+/// Runs `live`.
+pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
+    let stop = super::process::interrupt_flag()?;
+    let p = &args.pipeline;
+    super::process::set_threads(p.threads)?;
+    let transport = if args.listen || p.transport == TransportArg::Iceoryx2 {
+        Transport::iceoryx2(&args.run_id).context("opening the iceoryx2 services of the run")?
+    } else {
+        Transport::local()
+    };
+    let cfg = GraphConfig::live();
+    let from = match (&args.from, args.listen) {
+        (Some(path), _) => Some(path.clone()),
+        (None, false) => {
+            let path = super::sample::write_sample()?;
+            eprintln!(
+                "rigidflow: no --from or --listen; replaying the built-in sample in real time"
+            );
+            Some(path)
+        }
+        (None, true) => None,
+    };
+    let realtime = args.realtime || args.from.is_none();
+    let reader = from.as_deref().map(LogReader::open).transpose()?;
+    let scanned = reader.as_ref().map(|r| scan(r, |_| {})).transpose()?;
+    let streams = match (&scanned, &from) {
+        (Some(log), Some(path)) => {
+            Some(log.rgbd_streams(path, &args.stream.options(args.intrinsics.get()))?)
+        }
+        _ => None,
+    };
+    let (stages, sources) = match (&reader, &scanned, &from) {
+        (Some(r), Some(log), Some(path)) => super::process::build_stages(p, r, log, path)?,
+        _ => {
+            let stages = graph::Stages {
+                flow: super::process::flow_stage(p, None)?,
+                rigidity: super::process::rigidity_stage(p, None)?,
+                pose: super::process::pose_stage(p),
+            };
+            let sources = super::process::Sources {
+                flow: "dis",
+                rigidity: super::process::rigidity_name(p.rigidity),
+                pose: p.pose.name(),
+            };
+            (stages, sources)
+        }
+    };
+    let mut writer = args
+        .output
+        .as_deref()
+        .map(|o| LogWriter::create(o, OutputCompression::Zstd))
+        .transpose()?;
+
+    // When each frame became available, by stamp: the start of its pair's latency.
+    let available: Mutex<HashMap<u64, Instant>> = Mutex::new(HashMap::new());
+    // Pairs admitted and not yet out, by the stamp of their frame t+1.
+    let in_flight: Mutex<HashMap<u64, Instant>> = Mutex::new(HashMap::new());
+    let mut latencies_ms: Vec<f64> = Vec::new();
+    let mut frames_in = 0u64;
+    let started = Instant::now();
+    let listen_transport = transport.clone();
+    let mut admission = Admission::default();
+    let source = |outlet: &mut FrameOutlet, should_stop: &dyn Fn() -> bool| {
+        let mut publish = |outlet: &mut FrameOutlet, frame: RgbdFrame| {
+            let now = Instant::now();
+            if let Ok(mut a) = available.lock() {
+                a.insert(frame.stamp_ns, now);
+            }
+            frames_in += 1;
+            let busy = in_flight.lock().map(|mut f| {
+                // A pair that has not come back within the timeout was lost on the way.
+                f.retain(|_, t: &mut Instant| now.duration_since(*t) < LOST_AFTER);
+                f.len() >= MAX_PAIRS_IN_FLIGHT
+            });
+            admission.offer(outlet, frame, busy.unwrap_or(false), |stamp| {
+                if let Ok(mut f) = in_flight.lock() {
+                    f.insert(stamp, now);
+                }
+            })
+        };
+        match (&reader, &streams) {
+            (Some(reader), Some(streams)) => {
+                let mut clock: Option<(Instant, u64)> = None;
+                for item in RgbdReader::new(reader, streams).map_err(edge)? {
+                    if should_stop() {
+                        break;
+                    }
+                    let frame = match item {
+                        Ok(f) => f,
+                        Err(e @ LogError::Damaged { .. }) => return Err(edge(e)),
+                        Err(e) => {
+                            eprintln!("rigidflow: skipping a frame: {e}");
+                            outlet.skip();
+                            continue;
+                        }
+                    };
+                    if realtime {
+                        let (t0, s0) = *clock.get_or_insert((Instant::now(), frame.stamp_ns));
+                        let due = t0 + Duration::from_nanos(frame.stamp_ns.saturating_sub(s0));
+                        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                            std::thread::sleep(wait);
+                        }
+                    }
+                    publish(outlet, frame)?;
+                }
+            }
+            _ => {
+                let mut input = listen_transport.subscriber::<RgbdFrame>(INPUT, &cfg.channel())?;
+                eprintln!(
+                    "rigidflow: listening on rigidflow/{}/{INPUT}/frame",
+                    args.run_id
+                );
+                loop {
+                    if should_stop() {
+                        break;
+                    }
+                    match input.recv(Duration::from_millis(50))? {
+                        Received::Item(frame) => publish(outlet, frame)?,
+                        Received::End => break,
+                        Received::Timeout => {}
+                    }
+                }
+            }
+        }
+        Ok(())
+    };
+    let sink = |pair: PairMsg| {
+        let now = Instant::now();
+        if let Ok(mut f) = in_flight.lock() {
+            f.retain(|&stamp, _| stamp > pair.stamp_next_ns);
+        }
+        let t = available.lock().ok().and_then(|mut a| {
+            a.retain(|&stamp, _| stamp >= pair.stamp_ns);
+            a.get(&pair.stamp_next_ns).copied()
+        });
+        if let Some(t) = t {
+            latencies_ms.push(now.duration_since(t).as_secs_f64() * 1e3);
+        }
+        if let Some(w) = writer.as_mut() {
+            super::process::write_pair(w, &pair, &sources).map_err(edge)?;
+        }
+        Ok(())
+    };
+    let result = graph::run_graph(&transport, &cfg, stages, &stop, source, sink);
+    let report = match result {
+        Ok(r) => r,
+        Err(e) => {
+            if let Some(w) = writer {
+                w.abandon();
+            }
+            return Err(e).context("live run");
+        }
+    };
+    if let Some(w) = writer {
+        w.finish()?;
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    latencies_ms.sort_by(f64::total_cmp);
+    let pct = |q: f64| {
+        if latencies_ms.is_empty() {
+            f64::NAN
+        } else {
+            latencies_ms[((latencies_ms.len() - 1) as f64 * q).round() as usize]
+        }
+    };
+    let possible = frames_in.saturating_sub(1);
+    println!(
+        "live: {} of {possible} pairs in {elapsed:.1} s ({:.1} pairs/s); {} frames dropped at the door (pipeline busy), {} samples lost between stages, {} pairs skipped; latency p50 {:.1} ms, p99 {:.1} ms",
+        report.sink.pairs,
+        report.sink.pairs as f64 / elapsed.max(1e-9),
+        admission.dropped,
+        report.dropped(),
+        report.flow.skipped + report.rigidity.skipped + report.pose.skipped,
+        pct(0.5),
+        pct(0.99),
+    );
+    if stop.load(Ordering::SeqCst) {
+        return Ok(Outcome::DataLoss);
+    }
+    Ok(Outcome::Complete)
+}
+
+/// Pairs in the graph at once: the flow and rigidity stages of one pair overlap the pose
+/// stage of the one before.
+const MAX_PAIRS_IN_FLIGHT: usize = 2;
+
+/// An admitted pair that has not come out after this long counts as lost.
+const LOST_AFTER: Duration = Duration::from_secs(2);
+
+/// Admission control at the source: a frame enters the graph only while fewer than
+/// [`MAX_PAIRS_IN_FLIGHT`] pairs are in it, so every stage works on the same pairs and
+/// latency stays bounded; a frame that arrives while the graph is busy waits as the
+/// start of the next pair and is dropped (counted) when a newer one replaces it.
+#[derive(Default)]
+struct Admission {
+    /// The newest frame not let in yet.
+    pending: Option<RgbdFrame>,
+    /// The last frame let in is the one just before the next (a pair can form).
+    chain_open: bool,
+    /// Frames that never entered the graph.
+    dropped: u64,
+}
+
+impl Admission {
+    /// Offers the newest frame; `admitted(stamp_next_ns)` is called for a pair let in.
+    fn offer(
+        &mut self,
+        outlet: &mut FrameOutlet,
+        frame: RgbdFrame,
+        busy: bool,
+        admitted: impl FnOnce(u64),
+    ) -> Result<(), crate::pipeline::transport::TransportError> {
+        if busy {
+            if self.pending.replace(frame).is_some() {
+                self.dropped += 1;
+            }
+            self.chain_open = false;
+            return Ok(());
+        }
+        if let Some(start) = self.pending.take() {
+            // A new chain: frame t is the one that waited, frame t+1 the new one.
+            outlet.skip();
+            outlet.publish(start)?;
+            self.chain_open = true;
+        }
+        let stamp = frame.stamp_ns;
+        outlet.publish(frame)?;
+        if self.chain_open {
+            admitted(stamp);
+        }
+        self.chain_open = true;
+        Ok(())
+    }
+}
+
+fn edge(e: impl std::fmt::Display) -> PipelineError {
+    PipelineError::Edge(e.to_string())
+}

@@ -1,0 +1,534 @@
+//! `rigidflow view OUT.mcap [--input IN.mcap] [--rrd OUT.rrd | --connect[=URL] | --spawn]`:
+//! turns a rigidflow output log (the `/rigidflow/*` topics of DESIGN.md, one message per
+//! topic and pair, stamped with frame t's stamp) into the Rerun recording that
+//! `process --rrd` writes (`crate::viz`), afterwards. With `--input` (the log `process`
+//! read) frame t's colour, depth and intrinsics are added, so the frustum, the point
+//! cloud and the scene-flow arrows appear; without it the images, trajectory and stats.
+//! Without a sink flag it writes OUT.rrd beside OUT.mcap.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use super::Outcome;
+use crate::camera::Se3;
+use crate::cli::StreamArgs;
+use crate::frame::{FlowField, Mask, Plane, RgbdFrame};
+use crate::log::image::{decode_f32, decode_mono8};
+use crate::log::rgbd::{scan, se3_of, RgbdReader};
+use crate::log::ros::{self, decode_cdr};
+use crate::log::{schema, topics, LogError, LogReader, MessageIter};
+use crate::motion::MotionFields;
+use crate::pipeline::pair::PairResult;
+use crate::viz::{PairView, Recorder, VizArgs};
+
+/// `rigidflow view`.
+#[derive(Debug, clap::Args)]
+pub struct ViewArgs {
+    /// A rigidflow output log (written by `process`).
+    #[arg(value_name = "OUT.mcap")]
+    pub output: PathBuf,
+    /// The input log OUT.mcap was made from: adds colour, depth, the camera frustum, the
+    /// point cloud and the scene-flow arrows.
+    #[arg(long, value_name = "IN.mcap")]
+    pub input: Option<PathBuf>,
+    /// Stream selection in the input log (as `process` was given).
+    #[command(flatten)]
+    pub stream: StreamArgs,
+    /// Where the recording goes (default: OUT.rrd beside OUT.mcap) and how it is logged.
+    #[command(flatten)]
+    pub viz: VizArgs,
+}
+
+/// Runs `view`.
+pub fn run(args: &ViewArgs) -> anyhow::Result<Outcome> {
+    let mut viz = args.viz.clone();
+    if !viz.wants_recording() {
+        viz.rrd = Some(args.output.with_extension("rrd"));
+    }
+    let out_reader = LogReader::open(&args.output)?;
+    let pairs_total = stats_count(&out_reader);
+    let mut pairs = OutputPairs::new(&out_reader)?;
+
+    let input = match &args.input {
+        Some(path) => {
+            let reader = LogReader::open(path)?;
+            let log = scan(&reader, |_| {})?;
+            if log.messages_read == 0 {
+                if let Some(e) = log.damage {
+                    return Err(e).context("no message of the input log could be read");
+                }
+            }
+            let streams = log.rgbd_streams(path, &args.stream.options(None))?;
+            Some((reader, streams, log.damage))
+        }
+        None => None,
+    };
+    let mut data_loss: Vec<String> = Vec::new();
+    let mut frames = match &input {
+        Some((reader, streams, damage)) => {
+            if let Some(e) = damage {
+                data_loss.push(e.to_string());
+            }
+            Some(InputFrames::new(RgbdReader::new(reader, streams)?))
+        }
+        None => None,
+    };
+
+    let mut recorder =
+        Recorder::from_args(&viz, "rigidflow")?.context("no Rerun output was chosen")?;
+    let bar = super::progress_bar(pairs_total, "pairs");
+    let mut logged = 0u64;
+    let result = (|| -> anyhow::Result<()> {
+        while let Some(pair) = pairs.next_pair(&mut data_loss)? {
+            let frame0 = match &mut frames {
+                Some(frames) => {
+                    let f = frames.frame_at(pair.stamp0_ns, &mut data_loss, |m| {
+                        bar.suspend(|| eprintln!("rigidflow: {m}"))
+                    })?;
+                    if f.is_none() {
+                        anyhow::bail!(
+                            "{}: no RGB-D frame stamped {} for pair {} of {}: is it the log {} was made from?",
+                            args.input.as_deref().unwrap_or(Path::new("")).display(),
+                            pair.stamp0_ns,
+                            pair.pair_index,
+                            args.output.display(),
+                            args.output.display()
+                        );
+                    }
+                    f
+                }
+                None => None,
+            };
+            let view = PairView {
+                pair_index: pair.pair_index,
+                stamp0_ns: pair.stamp0_ns,
+                stamp1_ns: pair.stamp1_ns,
+                frame0: frame0.as_ref(),
+                optical_flow: &pair.optical_flow,
+                result: &pair.result,
+                stage_ms: &[],
+            };
+            recorder.log_pair(&view).with_context(|| {
+                format!(
+                    "{}: pair {} (stamp {})",
+                    args.output.display(),
+                    pair.pair_index,
+                    pair.stamp0_ns
+                )
+            })?;
+            logged += 1;
+            bar.inc(1);
+        }
+        Ok(())
+    })();
+    bar.finish_and_clear();
+    let result = result.and_then(|()| {
+        if logged == 0 {
+            anyhow::bail!(
+                "{}: no complete pair on the /rigidflow/* topics{}: is it an output log of `rigidflow process`?",
+                args.output.display(),
+                incomplete_note(&pairs)
+            );
+        }
+        Ok(())
+    });
+    if let Err(e) = result {
+        recorder.abandon();
+        return Err(e);
+    }
+    let gaps = recorder.trajectory_gaps();
+    recorder.finish()?;
+    let target = match (&viz.rrd, &viz.connect) {
+        (Some(p), _) => p.display().to_string(),
+        (None, Some(url)) => url.clone(),
+        (None, None) => "the spawned viewer".to_string(),
+    };
+    println!("wrote {target}: {logged} pairs");
+    if gaps > 0 {
+        eprintln!(
+            "rigidflow: {gaps} pair(s) do not start where the previous one ended (skipped frames); the trajectory keeps the last pose there"
+        );
+    }
+    for (stamp, missing) in pairs.incomplete() {
+        data_loss.push(format!(
+            "{}: the pair at stamp {stamp} lacks {}",
+            args.output.display(),
+            missing.join(", ")
+        ));
+    }
+    if data_loss.is_empty() {
+        Ok(Outcome::Complete)
+    } else {
+        for why in &data_loss {
+            eprintln!("rigidflow: data loss: {why}");
+        }
+        Ok(Outcome::DataLoss)
+    }
+}
+
+fn incomplete_note(pairs: &OutputPairs) -> String {
+    match pairs.incomplete().first() {
+        Some((stamp, missing)) => {
+            format!(" (the first at stamp {stamp} lacks {})", missing.join(", "))
+        }
+        None => String::new(),
+    }
+}
+
+/// PairStats messages in the output's summary (for the progress bar; 0 when unknown).
+fn stats_count(reader: &LogReader) -> u64 {
+    let Some(summary) = reader.summary() else {
+        return 0;
+    };
+    let Some(stats) = &summary.stats else {
+        return 0;
+    };
+    summary
+        .channels
+        .iter()
+        .filter(|(_, c)| c.topic == topics::STATS)
+        .filter_map(|(id, _)| stats.channel_message_counts.get(id))
+        .sum()
+}
+
+/// One pair decoded from the output log.
+pub struct OutputPair {
+    /// `PairStats.pair_index`.
+    pub pair_index: u64,
+    /// Frame t's stamp (the messages' header stamp).
+    pub stamp0_ns: u64,
+    /// Frame t+1's stamp (`PairStats.stamp_next`).
+    pub stamp1_ns: u64,
+    /// `/rigidflow/optical_flow`.
+    pub optical_flow: FlowField,
+    /// Everything else, as `process` had it (`failure` is not logged: `None`).
+    pub result: PairResult,
+}
+
+/// The pair-level fields of `PairStats`.
+#[derive(Clone, Debug)]
+struct PairStatsFields {
+    pair_index: u64,
+    stamp1_ns: u64,
+    points_used: u32,
+    inliers: u32,
+    residual_px: f32,
+    iterations: u32,
+    refined: bool,
+}
+
+#[derive(Default)]
+struct Parts {
+    rigidity: Option<Mask>,
+    optical_flow: Option<FlowField>,
+    ego_flow: Option<FlowField>,
+    projected_scene_flow: Option<FlowField>,
+    scene_flow: Option<Plane<[f32; 3]>>,
+    camera_motion: Option<Se3>,
+    stats: Option<PairStatsFields>,
+}
+
+impl Parts {
+    fn missing(&self) -> Vec<&'static str> {
+        let mut m = Vec::new();
+        let have = [
+            (self.rigidity.is_some(), topics::RIGIDITY),
+            (self.optical_flow.is_some(), topics::OPTICAL_FLOW),
+            (self.ego_flow.is_some(), topics::EGO_FLOW),
+            (
+                self.projected_scene_flow.is_some(),
+                topics::PROJECTED_SCENE_FLOW,
+            ),
+            (self.scene_flow.is_some(), topics::SCENE_FLOW),
+            (self.camera_motion.is_some(), topics::CAMERA_MOTION),
+            (self.stats.is_some(), topics::STATS),
+        ];
+        for (ok, topic) in have {
+            if !ok {
+                m.push(topic);
+            }
+        }
+        m
+    }
+
+    /// The pair, when every part is there.
+    fn into_pair(self, stamp0_ns: u64) -> Option<OutputPair> {
+        match self {
+            Parts {
+                rigidity: Some(rigidity),
+                optical_flow: Some(optical_flow),
+                ego_flow: Some(ego_motion_flow),
+                projected_scene_flow: Some(projected_scene_flow),
+                scene_flow: Some(scene_flow_m),
+                camera_motion: Some(cam1_from_cam0),
+                stats: Some(s),
+            } => Some(OutputPair {
+                pair_index: s.pair_index,
+                stamp0_ns,
+                stamp1_ns: s.stamp1_ns,
+                optical_flow,
+                result: PairResult {
+                    cam1_from_cam0,
+                    motion: MotionFields {
+                        ego_motion_flow,
+                        projected_scene_flow,
+                        scene_flow_m,
+                    },
+                    rigidity,
+                    points_used: s.points_used as usize,
+                    inliers: s.inliers as usize,
+                    residual_px: f64::from(s.residual_px),
+                    iterations: s.iterations as usize,
+                    refined: s.refined,
+                    failure: None,
+                },
+            }),
+            _ => None,
+        }
+    }
+}
+
+/// Streams the output log and assembles its per-pair messages (matched by header stamp)
+/// into pairs, in the order they complete.
+pub struct OutputPairs {
+    path: PathBuf,
+    messages: MessageIter,
+    counts: HashMap<String, u64>,
+    partial: BTreeMap<u64, Parts>,
+    done: bool,
+}
+
+impl OutputPairs {
+    /// Starts reading `reader`.
+    pub fn new(reader: &LogReader) -> Result<Self, LogError> {
+        Ok(Self {
+            path: reader.path().to_path_buf(),
+            messages: reader.messages()?,
+            counts: HashMap::new(),
+            partial: BTreeMap::new(),
+            done: false,
+        })
+    }
+
+    /// The next complete pair; `None` at the end. Damage to the file ends the stream and
+    /// is added to `data_loss`; a message that cannot be decoded is an error.
+    pub fn next_pair(
+        &mut self,
+        data_loss: &mut Vec<String>,
+    ) -> Result<Option<OutputPair>, LogError> {
+        while !self.done {
+            let m = match self.messages.next() {
+                None => {
+                    self.done = true;
+                    break;
+                }
+                Some(Err(e @ LogError::Damaged { .. })) => {
+                    data_loss.push(e.to_string());
+                    self.done = true;
+                    break;
+                }
+                Some(Err(e)) => return Err(e),
+                Some(Ok(m)) => m,
+            };
+            let topic = m.channel.topic.as_str();
+            if !is_output_topic(topic) {
+                continue;
+            }
+            let index = {
+                let c = self.counts.entry(topic.to_string()).or_insert(0);
+                *c += 1;
+                *c - 1
+            };
+            let schema_name = m
+                .channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.as_str())
+                .unwrap_or("");
+            let err = |detail: String| LogError::Message {
+                path: self.path.clone(),
+                topic: topic.to_string(),
+                index,
+                detail,
+            };
+            let stamp = decode_part(topic, schema_name, &m.data, &mut self.partial).map_err(err)?;
+            let complete = self
+                .partial
+                .get(&stamp)
+                .is_some_and(|p| p.missing().is_empty());
+            if complete {
+                if let Some(pair) = self.partial.remove(&stamp).and_then(|p| p.into_pair(stamp)) {
+                    return Ok(Some(pair));
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// The stamps whose pairs never completed, with the topics they lack.
+    pub fn incomplete(&self) -> Vec<(u64, Vec<&'static str>)> {
+        self.partial
+            .iter()
+            .map(|(s, p)| (*s, p.missing()))
+            .collect()
+    }
+}
+
+fn is_output_topic(topic: &str) -> bool {
+    [
+        topics::RIGIDITY,
+        topics::OPTICAL_FLOW,
+        topics::EGO_FLOW,
+        topics::PROJECTED_SCENE_FLOW,
+        topics::SCENE_FLOW,
+        topics::CAMERA_MOTION,
+        topics::STATS,
+    ]
+    .contains(&topic)
+}
+
+/// Decodes one output message into its pair's slot; returns the pair's stamp.
+fn decode_part(
+    topic: &str,
+    schema_name: &str,
+    body: &[u8],
+    partial: &mut BTreeMap<u64, Parts>,
+) -> Result<u64, String> {
+    let stamp_of = |t: ros::Time| {
+        t.to_ns()
+            .ok_or_else(|| "malformed header stamp".to_string())
+    };
+    let twice = |stamp: u64| format!("a second message stamped {stamp}");
+    let want_schema = |want: &str| {
+        if schema_name == want {
+            Ok(())
+        } else {
+            Err(format!("schema is `{schema_name}`, expected `{want}`"))
+        }
+    };
+    match topic {
+        t if t == topics::CAMERA_MOTION => {
+            want_schema(schema::TRANSFORM_STAMPED)?;
+            let msg: ros::TransformStamped = decode_cdr(body).map_err(|e| e.to_string())?;
+            let stamp = stamp_of(msg.header.stamp)?;
+            let pose = se3_of(&msg.transform)
+                .ok_or_else(|| "rotation is not a unit quaternion".to_string())?;
+            let slot = partial.entry(stamp).or_default();
+            if slot.camera_motion.replace(pose).is_some() {
+                return Err(twice(stamp));
+            }
+            Ok(stamp)
+        }
+        t if t == topics::STATS => {
+            want_schema(schema::PAIR_STATS)?;
+            let msg: ros::PairStats = decode_cdr(body).map_err(|e| e.to_string())?;
+            let stamp = stamp_of(msg.header.stamp)?;
+            let fields = PairStatsFields {
+                pair_index: msg.pair_index,
+                stamp1_ns: stamp_of(msg.stamp_next)?,
+                points_used: msg.points_used,
+                inliers: msg.inliers,
+                residual_px: msg.residual_px,
+                iterations: msg.iterations,
+                refined: msg.refined,
+            };
+            let slot = partial.entry(stamp).or_default();
+            if slot.stats.replace(fields).is_some() {
+                return Err(twice(stamp));
+            }
+            Ok(stamp)
+        }
+        _ => {
+            want_schema(schema::IMAGE)?;
+            let img: ros::Image = decode_cdr(body).map_err(|e| e.to_string())?;
+            let stamp = stamp_of(img.header.stamp)?;
+            let encoding: &str = img.encoding.as_ref();
+            let bad_encoding = |want: &str| format!("encoding is `{encoding}`, expected `{want}`");
+            let slot = partial.entry(stamp).or_default();
+            let replaced = match topic {
+                t if t == topics::RIGIDITY => {
+                    if encoding != "mono8" {
+                        return Err(bad_encoding("mono8"));
+                    }
+                    let m = decode_mono8(&img).map_err(|e| e.to_string())?;
+                    slot.rigidity.replace(m).is_some()
+                }
+                t if t == topics::SCENE_FLOW => {
+                    if encoding != "32FC3" {
+                        return Err(bad_encoding("32FC3"));
+                    }
+                    let f = decode_f32::<3>(&img).map_err(|e| e.to_string())?;
+                    slot.scene_flow.replace(f).is_some()
+                }
+                _ => {
+                    if encoding != "32FC2" {
+                        return Err(bad_encoding("32FC2"));
+                    }
+                    let f = decode_f32::<2>(&img).map_err(|e| e.to_string())?;
+                    let field = match topic {
+                        t if t == topics::OPTICAL_FLOW => &mut slot.optical_flow,
+                        t if t == topics::EGO_FLOW => &mut slot.ego_flow,
+                        _ => &mut slot.projected_scene_flow,
+                    };
+                    field.replace(f).is_some()
+                }
+            };
+            if replaced {
+                return Err(twice(stamp));
+            }
+            Ok(stamp)
+        }
+    }
+}
+
+/// Frames of the input log, looked up by stamp in increasing order.
+struct InputFrames<'a> {
+    frames: RgbdReader<'a>,
+    pending: Option<RgbdFrame>,
+    done: bool,
+}
+
+impl<'a> InputFrames<'a> {
+    fn new(frames: RgbdReader<'a>) -> Self {
+        Self {
+            frames,
+            pending: None,
+            done: false,
+        }
+    }
+
+    /// The frame stamped `stamp_ns`, skipping earlier ones; `None` when the input has
+    /// none (or is past it). Frames that cannot be decoded are reported through `warn`
+    /// and skipped, as `process` skips them; damage ends the input (added to `data_loss`).
+    fn frame_at(
+        &mut self,
+        stamp_ns: u64,
+        data_loss: &mut Vec<String>,
+        mut warn: impl FnMut(String),
+    ) -> Result<Option<RgbdFrame>, LogError> {
+        loop {
+            if let Some(f) = &self.pending {
+                if f.stamp_ns == stamp_ns {
+                    return Ok(self.pending.take());
+                }
+                if f.stamp_ns > stamp_ns {
+                    return Ok(None);
+                }
+            }
+            if self.done {
+                return Ok(None);
+            }
+            match self.frames.next() {
+                None => self.done = true,
+                Some(Ok(f)) => self.pending = Some(f),
+                Some(Err(e @ LogError::Damaged { .. })) => {
+                    data_loss.push(e.to_string());
+                    self.done = true;
+                }
+                Some(Err(e)) => warn(format!("skipping an input frame: {e}")),
+            }
+        }
+    }
+}
