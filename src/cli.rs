@@ -62,6 +62,8 @@ pub enum Command {
     /// Render a synthetic dynamic RGB-D sequence with exact ground truth (flow, rigidity,
     /// occlusion, camera motion), REFRESH-like, into a log; or a training set of pairs.
     Synth(SynthArgs),
+    /// Turn a rigidflow output log (and its input) into a Rerun recording.
+    View(crate::commands::view::ViewArgs),
 }
 
 /// How to find the RGB-D stream in a log.
@@ -231,6 +233,9 @@ pub struct SynthArgs {
     /// Number of training examples for --training-set.
     #[arg(long, default_value_t = 100)]
     pub count: usize,
+    /// Rerun recording of the results (file, running viewer or spawned viewer).
+    #[command(flatten)]
+    pub viz: crate::viz::VizArgs,
 }
 
 /// Where the optical flow comes from.
@@ -428,6 +433,9 @@ pub struct ProcessArgs {
     /// iceoryx2 shared memory (the output is the same bytes).
     #[arg(long, conflicts_with = "transport")]
     pub processes: bool,
+    /// Rerun recording of the results (file, running viewer or spawned viewer).
+    #[command(flatten)]
+    pub viz: crate::viz::VizArgs,
 }
 
 /// `rigidflow live`.
@@ -459,6 +467,9 @@ pub struct LiveArgs {
     /// Intrinsics instead of the log's CameraInfo (with --from).
     #[command(flatten)]
     pub intrinsics: IntrinsicsArgs,
+    /// Rerun recording of the results (file, running viewer or spawned viewer).
+    #[command(flatten)]
+    pub viz: crate::viz::VizArgs,
 }
 
 /// Which stage `rigidflow stage` runs.
@@ -506,6 +517,9 @@ pub struct EvalArgs {
     /// Stream selection in the ground-truth log.
     #[command(flatten)]
     pub stream: StreamArgs,
+    /// Rerun recording of the results (file, running viewer or spawned viewer).
+    #[command(flatten)]
+    pub viz: crate::viz::VizArgs,
 }
 
 /// `rigidflow train`.

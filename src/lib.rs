@@ -15,3 +15,4 @@ pub mod pipeline;
 pub mod refine;
 pub mod rtn;
 pub mod synth;
+pub mod viz;

@@ -261,8 +261,34 @@ fn e(v: Option<f64>) -> String {
 }
 
 /// Runs `eval`.
+/// The per-pair metrics as `stats/eval/*` time series on the pair timeline.
+fn log_to_rerun(rec: crate::viz::Recorder, report: &EvalReport) -> anyhow::Result<()> {
+    for p in &report.pairs {
+        rec.set_time(p.pair as u64, p.stamp_ns);
+        let values = [
+            ("eval/flow_epe_px", p.flow_epe_px),
+            ("eval/ego_flow_epe_px", p.ef_epe_px),
+            ("eval/projected_scene_flow_epe_px", p.psf_epe_px),
+            ("eval/rpe_t_m", Some(p.rpe_t_m)),
+            ("eval/rpe_r_deg", Some(p.rpe_r_deg)),
+            ("eval/rigidity_mean_iou", p.rigidity_mean_iou),
+            ("eval/non_rigid", Some(p.non_rigid)),
+        ];
+        for (name, value) in values {
+            if let Some(v) = value.filter(|v| v.is_finite()) {
+                rec.log_scalar(name, v)?;
+            }
+        }
+    }
+    rec.finish()?;
+    Ok(())
+}
+
 pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let report = evaluate(args)?;
+    if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
+        log_to_rerun(rec, &report)?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(Outcome::Complete);

@@ -74,6 +74,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
             (stages, sources)
         }
     };
+    let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
+    let kept_frames = super::process::KeptFrames::new(recorder.is_some());
     let mut writer = args
         .output
         .as_deref()
@@ -96,6 +98,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                 a.insert(frame.stamp_ns, now);
             }
             frames_in += 1;
+            kept_frames.keep(&frame);
             let busy = in_flight.lock().map(|mut f| {
                 // A pair that has not come back within the timeout was lost on the way.
                 f.retain(|_, t: &mut Instant| now.duration_since(*t) < LOST_AFTER);
@@ -168,6 +171,20 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         if let Some(w) = writer.as_mut() {
             super::process::write_pair(w, &pair, &sources).map_err(edge)?;
         }
+        if let Some(rec) = recorder.as_mut() {
+            let frame0 = kept_frames.take(pair.stamp_ns);
+            let latency = [("latency", latencies_ms.last().copied().unwrap_or(f64::NAN))];
+            rec.log_pair(&crate::viz::PairView {
+                pair_index: pair.pair_index,
+                stamp0_ns: pair.stamp_ns,
+                stamp1_ns: pair.stamp_next_ns,
+                frame0: frame0.as_ref(),
+                optical_flow: &pair.optical_flow,
+                result: &pair.result,
+                stage_ms: &latency,
+            })
+            .map_err(edge)?;
+        }
         Ok(())
     };
     let result = graph::run_graph(&transport, &cfg, stages, &stop, source, sink);
@@ -177,11 +194,17 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
             if let Some(w) = writer {
                 w.abandon();
             }
+            if let Some(rec) = recorder {
+                rec.abandon();
+            }
             return Err(e).context("live run");
         }
     };
     if let Some(w) = writer {
         w.finish()?;
+    }
+    if let Some(rec) = recorder {
+        rec.finish()?;
     }
     let elapsed = started.elapsed().as_secs_f64();
     latencies_ms.sort_by(f64::total_cmp);

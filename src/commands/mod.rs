@@ -10,6 +10,7 @@ pub mod sample;
 pub mod stage;
 pub mod synth;
 pub mod train;
+pub mod view;
 
 /// How a command finished when it did not fail.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

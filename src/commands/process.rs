@@ -57,6 +57,9 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     set_threads(pipeline.threads)?;
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
 
+    let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
+    // Frames kept for the recording (the sink sees only the pair results).
+    let kept_frames = KeptFrames::new(recorder.is_some());
     let mut writer = LogWriter::create(&output, args.compression)?;
     let pairs_total = streams.pairs.len().saturating_sub(1) as u64;
     let bar = super::progress_bar(pairs_total, "pairs");
@@ -71,7 +74,10 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                 break;
             }
             match item {
-                Ok(frame) => outlet.publish(frame)?,
+                Ok(frame) => {
+                    kept_frames.keep(&frame);
+                    outlet.publish(frame)?
+                }
                 Err(e @ LogError::Damaged { .. }) => {
                     data_loss = Some(e.to_string());
                     break;
@@ -86,9 +92,32 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         }
         Ok(())
     };
+    let mut last_pair_at = Instant::now();
     let sink = |pair: PairMsg| {
         notes.observe(&pair, &bar);
+        let t = Instant::now();
         write_pair(&mut writer, &pair, &sources).map_err(edge)?;
+        if let Some(rec) = recorder.as_mut() {
+            let frame0 = kept_frames.take(pair.stamp_ns);
+            let ms = [
+                ("write", t.elapsed().as_secs_f64() * 1e3),
+                (
+                    "pair_interval",
+                    t.duration_since(last_pair_at).as_secs_f64() * 1e3,
+                ),
+            ];
+            rec.log_pair(&crate::viz::PairView {
+                pair_index: pair.pair_index,
+                stamp0_ns: pair.stamp_ns,
+                stamp1_ns: pair.stamp_next_ns,
+                frame0: frame0.as_ref(),
+                optical_flow: &pair.optical_flow,
+                result: &pair.result,
+                stage_ms: &ms,
+            })
+            .map_err(edge)?;
+        }
+        last_pair_at = t;
         bar.inc(1);
         Ok(())
     };
@@ -111,10 +140,16 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         Ok(r) => r,
         Err(e) => {
             writer.abandon();
+            if let Some(rec) = recorder {
+                rec.abandon();
+            }
             return Err(e).with_context(|| format!("processing {}", input.display()));
         }
     };
     writer.finish()?;
+    if let Some(rec) = recorder {
+        rec.finish()?;
+    }
     let elapsed = started.elapsed().as_secs_f64();
     eprintln!("{}", summary_line(&report, &notes, skipped_frames, elapsed));
     println!("wrote {}: {} pairs", output.display(), report.sink.pairs);
@@ -207,6 +242,37 @@ where
         sink: sink_report,
         ..RunReport::default()
     })
+}
+
+/// Copies of the frames the source read, by stamp, until the sink has logged their pair
+/// to Rerun (the graph hands the sink only the results). Empty and free without a
+/// recording.
+pub struct KeptFrames {
+    frames: Option<std::sync::Mutex<std::collections::BTreeMap<u64, crate::frame::RgbdFrame>>>,
+}
+
+impl KeptFrames {
+    /// Keeps frames only when `wanted`.
+    pub fn new(wanted: bool) -> Self {
+        Self {
+            frames: wanted.then(Default::default),
+        }
+    }
+
+    /// Keeps a copy of `frame`.
+    pub fn keep(&self, frame: &crate::frame::RgbdFrame) {
+        if let Some(Ok(mut f)) = self.frames.as_ref().map(|m| m.lock()) {
+            f.insert(frame.stamp_ns, frame.clone());
+        }
+    }
+
+    /// The frame stamped `stamp_ns`, forgetting it and every older one.
+    pub fn take(&self, stamp_ns: u64) -> Option<crate::frame::RgbdFrame> {
+        let mut f = self.frames.as_ref()?.lock().ok()?;
+        let frame = f.remove(&stamp_ns);
+        f.retain(|&s, _| s > stamp_ns);
+        frame
+    }
 }
 
 /// `IN.rigidflow.mcap` beside the input.

@@ -105,6 +105,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
         anyhow::bail!("give -o OUT.mcap (or --training-set DIR)");
     };
     let sequence = SynthSequence::new(&cfg).context("building the scene")?;
+    let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
     let mut writer = LogWriter::create(out, args.compression)?;
     let bar = super::progress_bar(cfg.frames as u64, "rendering");
     let mut non_rigid = Vec::with_capacity(cfg.frames);
@@ -118,6 +119,23 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
                 step.pair.as_ref(),
                 args.depth_encoding,
             )?;
+            if let Some(rec) = recorder.as_mut() {
+                let f = &step.frame;
+                let frame = crate::frame::RgbdFrame {
+                    stamp_ns: f.stamp_ns,
+                    seq: f.index as u64,
+                    color: f.color.clone(),
+                    depth_m: f.depth_m.clone(),
+                    intrinsics: f.intrinsics,
+                };
+                let gt = crate::viz::GroundTruthView {
+                    world_from_camera: &f.world_from_camera,
+                    rigidity: &f.rigidity,
+                    optical_flow: step.pair.as_ref().map(|p| &p.optical_flow),
+                    occlusion: step.pair.as_ref().map(|p| &p.occlusion),
+                };
+                rec.log_frame(f.index as u64, &frame, Some(&gt))?;
+            }
             if let (Some(path), false) = (&args.preview, preview_done) {
                 let sheet = contact_sheet(&step.frame, step.pair.as_ref(), flow_colors)?;
                 write_png(path, &sheet)?;
@@ -130,10 +148,16 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
     bar.finish_and_clear();
     if let Err(e) = result {
         writer.abandon();
+        if let Some(rec) = recorder {
+            rec.abandon();
+        }
         return Err(e);
     }
     let messages = writer.message_count();
     writer.finish()?;
+    if let Some(rec) = recorder {
+        rec.finish()?;
+    }
     let mean = non_rigid.iter().sum::<f64>() / non_rigid.len().max(1) as f64;
     println!(
         "wrote {}: {} frames {}×{} ({} pairs), preset {}, seed {}, {messages} messages, non-rigid {:.1} % of pixels on average",

@@ -1,0 +1,173 @@
+//! Rerun logging (DESIGN.md "Inspection", issue 8): every stage's result of a frame pair
+//! on a timeline, as an `.rrd` file, streamed to a running viewer over gRPC, or to a
+//! viewer spawned for the purpose.
+//!
+//! The entity tree follows Rerun's conventions for RGB-D cameras:
+//!
+//! | entity | archetype | content |
+//! | --- | --- | --- |
+//! | `world/camera` | `Transform3D` | `world_from_cam(t)`: the camera motions C1 of the paper (eq. 1) composed, world = frame 0's camera |
+//! | `world/camera/image` | `Pinhole` | the intrinsics (at the logged image size), RDF |
+//! | `world/camera/image/color` | `Image` / `EncodedImage` | frame t's colour |
+//! | `world/camera/image/depth` | `DepthImage` | frame t's depth, metres (meter 1.0, 0 = invalid) |
+//! | `world/camera/image/rigidity` | `SegmentationImage` | class 1 "moving", 2 "rigid" |
+//! | `world/camera/image/{optical_flow,ego_flow,projected_scene_flow}` | `Image` | Middlebury colour wheel, one scale per pair (eqs. 4-5) |
+//! | `world/points` | `Points3D` | frame t's pixels back-projected into the world, classed by rigidity |
+//! | `world/scene_flow` | `Arrows3D` | the 3D scene flow (eq. 3) of moving points, in the world |
+//! | `stats/*` | `Scalars` | inliers, rigid ratio, residual, points used, per-stage milliseconds |
+//!
+//! Two timelines: `frame` (the pair index, or the frame index for `synth`) and `log_time`
+//! (frame t's header stamp, as a timestamp; the same name and value as Rerun's MCAP loader
+//! gives the MCAP's log time, so a recording and the output MCAP line up). Rerun's own
+//! wall-clock `log_time` is switched off so it cannot clash. Wall-clock timings go only
+//! here (`stats/ms/*`), never into the deterministic MCAP output.
+
+pub mod blueprint;
+pub mod cloud;
+pub mod images;
+pub mod paths;
+pub mod recorder;
+pub mod trajectory;
+
+use std::path::PathBuf;
+
+pub use recorder::{GroundTruthView, PairView, Recorder};
+pub use trajectory::CameraTrajectory;
+
+/// The gRPC address of a viewer started with plain `rerun` on this machine (Rerun's default
+/// port 9876), used by `--connect` without a value.
+pub const DEFAULT_CONNECT_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
+
+/// The Rerun crate version the recordings are written with; a viewer (or `rerun-sdk`) of
+/// the same version reads them.
+pub const RERUN_VERSION: &str = "0.36.3";
+
+/// Command-line flags of the Rerun output, shared by `process`, `live`, `synth`, `eval` and
+/// `view` (flattened into their argument structs). At most one sink.
+#[derive(clap::Args, Clone, Debug)]
+pub struct VizArgs {
+    /// Write a Rerun recording (.rrd). It is written as OUT.rrd.partial and renamed when
+    /// complete, so a file at OUT.rrd is never half-written.
+    #[arg(long, value_name = "OUT.rrd", conflicts_with_all = ["connect", "spawn"])]
+    pub rrd: Option<PathBuf>,
+    /// Stream to a running Rerun viewer over gRPC (default: rerun+http://127.0.0.1:9876/proxy,
+    /// a viewer started with `rerun` on this machine). Give another with --connect=URL.
+    #[arg(
+        long,
+        value_name = "URL",
+        num_args = 0..=1,
+        require_equals = true,
+        default_missing_value = DEFAULT_CONNECT_URL,
+        conflicts_with = "spawn"
+    )]
+    pub connect: Option<String>,
+    /// Start a Rerun viewer (the `rerun` executable on PATH, version 0.36.3) and stream to it.
+    #[arg(long)]
+    pub spawn: bool,
+    /// Log images at 1/N of their size (each side), to make recordings smaller.
+    #[arg(long, value_name = "N", default_value_t = 1,
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub viz_scale: u32,
+    /// Log the colour image and the flow pictures as JPEG of this quality (1-100) instead of
+    /// raw RGB (depth and rigidity stay lossless).
+    #[arg(long, value_name = "QUALITY", value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub viz_jpeg: Option<u8>,
+    /// Back-project every N-th pixel (each side) into `world/points`; `world/scene_flow`
+    /// uses every 2N-th.
+    #[arg(long, value_name = "N", default_value_t = 4,
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub viz_points_stride: u32,
+}
+
+impl Default for VizArgs {
+    fn default() -> Self {
+        Self {
+            rrd: None,
+            connect: None,
+            spawn: false,
+            viz_scale: 1,
+            viz_jpeg: None,
+            viz_points_stride: 4,
+        }
+    }
+}
+
+impl VizArgs {
+    /// True when one of --rrd, --connect, --spawn was given.
+    pub fn wants_recording(&self) -> bool {
+        self.rrd.is_some() || self.connect.is_some() || self.spawn
+    }
+}
+
+/// Everything that can go wrong with a recording; each says which sink, entity or input.
+#[derive(Debug, thiserror::Error)]
+pub enum VizError {
+    /// The sink could not be opened (file not creatable, bad URL, no viewer to spawn).
+    #[error("Rerun output {sink}: {detail}")]
+    Sink {
+        /// The sink, as the user named it (`--rrd PATH`, `--connect URL`, `--spawn`).
+        sink: String,
+        /// What went wrong.
+        detail: String,
+    },
+    /// An entity could not be serialised or logged.
+    #[error("Rerun entity {entity}: {detail}")]
+    Log {
+        /// The entity path.
+        entity: String,
+        /// What the SDK said.
+        detail: String,
+    },
+    /// The data handed to the recorder is inconsistent (planes of different sizes, ...).
+    #[error("Rerun logging, {what}: {detail}")]
+    Input {
+        /// Which pair or frame.
+        what: String,
+        /// What is wrong.
+        detail: String,
+    },
+    /// The recording could not be completed (flush failed, rename failed).
+    #[error("Rerun output {sink}: could not complete the recording: {detail}")]
+    Finish {
+        /// The sink.
+        sink: String,
+        /// What went wrong.
+        detail: String,
+    },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_connect_url_is_the_sdks() {
+        // `--connect` without a value must reach a viewer started with plain `rerun`.
+        assert_eq!(DEFAULT_CONNECT_URL, rerun::DEFAULT_CONNECT_URL);
+    }
+
+    #[test]
+    fn the_flags_parse_as_documented() {
+        // --connect alone takes the default URL, --connect=URL another; sinks exclude
+        // each other; scale and JPEG quality are range-checked.
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            viz: VizArgs,
+        }
+        let v = Cli::try_parse_from(["x", "--connect"]).unwrap().viz;
+        assert_eq!(v.connect.as_deref(), Some(DEFAULT_CONNECT_URL));
+        assert!(v.wants_recording());
+        let v = Cli::try_parse_from(["x", "--connect=rerun+http://h:1/proxy"])
+            .unwrap()
+            .viz;
+        assert_eq!(v.connect.as_deref(), Some("rerun+http://h:1/proxy"));
+        assert!(Cli::try_parse_from(["x", "--rrd", "a.rrd", "--spawn"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--viz-scale", "0"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--viz-jpeg", "101"]).is_err());
+        let v = Cli::try_parse_from(["x"]).unwrap().viz;
+        assert!(!v.wants_recording());
+        assert_eq!((v.viz_scale, v.viz_points_stride), (1, 4));
+    }
+}

@@ -1,0 +1,535 @@
+//! The Rerun check (issue 8): `rigidflow view` turns a processed log into a recording that
+//! the Rerun SDK of the matching version (Python `rerun-sdk==0.36.3`, installed by this
+//! test into target/rerun-venv) reads back with every entity for every pair, and the
+//! values it holds agree with the MCAP logs they came from (read with rigidflow's reader).
+
+mod common;
+use common::*;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+use rigidflow::camera::Se3;
+use rigidflow::log::aux::{AuxMessage, AuxReader};
+use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::{topics, LogReader};
+use serde_json::Value;
+
+const PAIRS: usize = 3;
+
+/// The venv with rerun-sdk (created on first use; pip must reach PyPI the first time).
+fn rerun_python() -> &'static Path {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let venv = root.join("target/rerun-venv");
+        let req = root.join("scripts/requirements-rerun.txt");
+        let stamp = venv.join(".rigidflow-requirements");
+        let python = venv.join("bin/python");
+        let wanted = std::fs::read(&req).expect("scripts/requirements-rerun.txt");
+        if !python.exists() || std::fs::read(&stamp).ok().as_ref() != Some(&wanted) {
+            let out = Command::new("python3")
+                .args(["-m", "venv"])
+                .arg(&venv)
+                .output()
+                .expect("python3 -m venv (is python3 installed?)");
+            assert!(
+                out.status.success(),
+                "could not create {}: {}",
+                venv.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
+            let out = Command::new(venv.join("bin/pip"))
+                .args(["install", "--quiet", "--disable-pip-version-check", "-r"])
+                .arg(&req)
+                .output()
+                .expect("run pip");
+            assert!(
+                out.status.success(),
+                "could not install rerun-sdk from {} into {} (the Rerun check needs PyPI the first time): {}",
+                req.display(),
+                venv.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
+            std::fs::write(&stamp, &wanted).expect("write the venv stamp");
+        }
+        python
+    })
+}
+
+/// scripts/read_rrd.py's JSON summary of a recording.
+fn read_rrd(rrd: &Path) -> Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/read_rrd.py");
+    let out = Command::new(rerun_python())
+        .arg(&script)
+        .arg(rrd)
+        .output()
+        .expect("run scripts/read_rrd.py");
+    assert!(
+        out.status.success(),
+        "read_rrd.py failed on {}:\n{}",
+        rrd.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("read_rrd.py prints JSON")
+}
+
+fn ok(args: &[&str]) -> Run {
+    let run = rigidflow(args);
+    assert_eq!(run.code, 0, "rigidflow {args:?}:\n{}", run.stderr);
+    run
+}
+
+fn synth(out: &Path, width: &str, height: &str) {
+    ok(&[
+        "synth",
+        "--preset",
+        "high",
+        "--seed",
+        "3",
+        "--frames",
+        "4",
+        "--width",
+        width,
+        "--height",
+        height,
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+}
+
+/// What the MCAP logs say about each pair: stamps, stats, rigid pixel counts, C1.
+struct Truth {
+    stamps: Vec<u64>,
+    inliers: Vec<f64>,
+    points_used: Vec<f64>,
+    residual_px: Vec<f64>,
+    rigid_pixels: Vec<u64>,
+    cam1_from_cam0: Vec<Se3>,
+    intrinsics: rigidflow::camera::Intrinsics,
+    depth_valid: Vec<u64>,
+}
+
+fn truth(input: &Path, output: &Path) -> Truth {
+    let reader = LogReader::open(input).unwrap();
+    let log = scan(&reader, |_| {}).unwrap();
+    let streams = log.rgbd_streams(input, &Default::default()).unwrap();
+    let frames: Vec<_> = RgbdReader::new(&reader, &streams)
+        .unwrap()
+        .map(|f| f.unwrap())
+        .collect();
+    let out_reader = LogReader::open(output).unwrap();
+    let mut aux = AuxReader::new(
+        &out_reader,
+        &[topics::STATS, topics::RIGIDITY, topics::CAMERA_MOTION],
+    )
+    .unwrap();
+    let mut t = Truth {
+        stamps: Vec::new(),
+        inliers: Vec::new(),
+        points_used: Vec::new(),
+        residual_px: Vec::new(),
+        rigid_pixels: Vec::new(),
+        cam1_from_cam0: Vec::new(),
+        intrinsics: frames[0].intrinsics,
+        depth_valid: Vec::new(),
+    };
+    for f in &frames[..frames.len() - 1] {
+        let s = f.stamp_ns;
+        t.stamps.push(s);
+        t.depth_valid
+            .push(f.depth_m.data.iter().filter(|d| **d > 0.0).count() as u64);
+        match aux.take(topics::STATS, s).unwrap() {
+            Some(AuxMessage::Stats {
+                points_used,
+                inliers,
+                residual_px,
+                ..
+            }) => {
+                t.inliers.push(inliers as f64);
+                t.points_used.push(points_used as f64);
+                t.residual_px.push(residual_px as f64);
+            }
+            other => panic!("stats at {s}: {other:?}"),
+        }
+        match aux.take(topics::RIGIDITY, s).unwrap() {
+            Some(AuxMessage::Mask(m)) => t
+                .rigid_pixels
+                .push(m.data.iter().filter(|&&v| v >= 128).count() as u64),
+            other => panic!("rigidity at {s}: {other:?}"),
+        }
+        match aux.take(topics::CAMERA_MOTION, s).unwrap() {
+            Some(AuxMessage::Transform(c1)) => t.cam1_from_cam0.push(c1),
+            other => panic!("camera motion at {s}: {other:?}"),
+        }
+    }
+    t
+}
+
+fn entity<'a>(rec: &'a Value, path: &str) -> &'a Value {
+    rec["entities"]
+        .get(path)
+        .unwrap_or_else(|| panic!("the recording has no entity {path}"))
+}
+
+/// The rows of `path` that carry `component`, with their frame indices 0..PAIRS and
+/// `log_time` = the pair's frame-t stamp.
+fn per_pair<'a>(rec: &'a Value, path: &str, component: &str, stamps: &[u64]) -> Vec<&'a Value> {
+    let rows: Vec<&Value> = entity(rec, path)["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r.get(component).is_some())
+        .collect();
+    let frames: Vec<u64> = rows.iter().map(|r| r["frame"].as_u64().unwrap()).collect();
+    assert_eq!(
+        frames,
+        (0..PAIRS as u64).collect::<Vec<_>>(),
+        "{path} {component}: one row per pair"
+    );
+    let times: Vec<u64> = rows
+        .iter()
+        .map(|r| r["log_time"].as_u64().unwrap())
+        .collect();
+    assert_eq!(times, stamps, "{path}: log_time is frame t's stamp");
+    rows.iter().map(|r| &r[component]).collect()
+}
+
+fn scalars(rec: &Value, name: &str, stamps: &[u64]) -> Vec<f64> {
+    per_pair(rec, &format!("/stats/{name}"), "Scalars:scalars", stamps)
+        .iter()
+        .map(|v| v[0].as_f64().unwrap_or(f64::NAN)) // null = NaN (JSON has none)
+        .collect()
+}
+
+fn close(a: &[f64], b: &[f64], tol: f64, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    for (x, y) in a.iter().zip(b) {
+        assert!(
+            (x.is_nan() && y.is_nan()) || (x - y).abs() <= tol * (1.0 + y.abs()),
+            "{what}: {a:?} vs {b:?}"
+        );
+    }
+}
+
+/// `view OUT.mcap --input IN.mcap --rrd R.rrd`: every entity of issue 8 for every pair,
+/// with values equal to the MCAPs'.
+#[test]
+fn view_writes_every_entity_for_every_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("x.mcap");
+    let output = dir.path().join("out.mcap");
+    let rrd = dir.path().join("r.rrd");
+    synth(&input, "64", "48");
+    ok(&[
+        "process",
+        input.to_str().unwrap(),
+        "-o",
+        output.to_str().unwrap(),
+        "--flow",
+        "gt",
+        "--rigidity",
+        "gt",
+    ]);
+    let run = ok(&[
+        "view",
+        output.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--rrd",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(run.stdout.contains("3 pairs"), "{}", run.stdout);
+    assert!(rrd.exists(), "the recording is at its name");
+    assert!(
+        !dir.path().join("r.rrd.partial").exists(),
+        "the partial file was renamed"
+    );
+    let rec = read_rrd(&rrd);
+    let t = truth(&input, &output);
+    assert_eq!(rec["rerun_sdk"], "0.36.3");
+    assert_eq!(rec["recordings"].as_array().unwrap().len(), 1);
+    assert_eq!(rec["recordings"][0]["application_id"], "rigidflow");
+    assert!(
+        rec["blueprints"].as_u64().unwrap() >= 1,
+        "a default blueprint is sent"
+    );
+
+    // Annotation context: the two rigidity classes, at the world root.
+    let ctx = &entity(&rec, "/world")["static"];
+    let ctx = ctx
+        .as_array()
+        .unwrap()
+        .iter()
+        .find_map(|r| r.get("AnnotationContext:context"))
+        .expect("an annotation context at /world");
+    assert_eq!(
+        ctx,
+        &serde_json::json!([{"id": 1, "label": "moving"}, {"id": 2, "label": "rigid"}])
+    );
+
+    // Camera trajectory = the composed C1 of the output, world = frame 0's camera.
+    let translations = per_pair(&rec, "/world/camera", "Transform3D:translation", &t.stamps);
+    let mut world_from_cam = Se3::identity();
+    for (k, tr) in translations.iter().enumerate() {
+        let want = world_from_cam.translation.vector;
+        let got: Vec<f64> = tr
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        close(
+            &got,
+            &[want.x, want.y, want.z],
+            1e-5,
+            &format!("camera at pair {k}"),
+        );
+        world_from_cam *= t.cam1_from_cam0[k].inverse();
+    }
+
+    // The pinhole of the input's intrinsics (Rerun's pixel centres at +0.5), RDF.
+    let pinhole = &entity(&rec, "/world/camera/image")["rows"][0];
+    let k = &t.intrinsics;
+    let m: Vec<f64> = pinhole["Pinhole:image_from_camera"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    close(
+        &m,
+        &[k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx + 0.5, k.cy + 0.5, 1.0],
+        1e-6,
+        "pinhole",
+    );
+    assert_eq!(
+        pinhole["Pinhole:resolution"],
+        serde_json::json!([64.0, 48.0])
+    );
+
+    // Images: one per pair each, at full size.
+    for path in [
+        "/world/camera/image/color",
+        "/world/camera/image/optical_flow",
+        "/world/camera/image/ego_flow",
+        "/world/camera/image/projected_scene_flow",
+    ] {
+        for f in per_pair(&rec, path, "Image:format", &t.stamps) {
+            assert_eq!(
+                (f["width"].as_u64(), f["height"].as_u64()),
+                (Some(64), Some(48)),
+                "{path}"
+            );
+        }
+    }
+    let depth = per_pair(
+        &rec,
+        "/world/camera/image/depth",
+        "DepthImage:buffer",
+        &t.stamps,
+    );
+    for (k, d) in depth.iter().enumerate() {
+        assert_eq!(d["bytes"], 64 * 48 * 4, "f32 depth");
+        assert_eq!(
+            d["valid"].as_u64().unwrap(),
+            t.depth_valid[k],
+            "valid depth pixels"
+        );
+    }
+    for m in per_pair(
+        &rec,
+        "/world/camera/image/depth",
+        "DepthImage:meter",
+        &t.stamps,
+    ) {
+        assert_eq!(m.as_f64(), Some(1.0), "depth in metres");
+    }
+    let seg = per_pair(
+        &rec,
+        "/world/camera/image/rigidity",
+        "SegmentationImage:buffer",
+        &t.stamps,
+    );
+    for (k, s) in seg.iter().enumerate() {
+        let rigid = s["classes"].get("2").and_then(Value::as_u64).unwrap_or(0);
+        let moving = s["classes"].get("1").and_then(Value::as_u64).unwrap_or(0);
+        assert_eq!(rigid, t.rigid_pixels[k], "pair {k}: rigid pixels");
+        assert_eq!(
+            rigid + moving,
+            64 * 48,
+            "pair {k}: every pixel classed 1 or 2"
+        );
+        assert!(moving > 0, "preset high has moving pixels");
+    }
+
+    // 3D: points classed by rigidity, arrows for moving points.
+    for p in per_pair(&rec, "/world/points", "Points3D:class_ids", &t.stamps) {
+        let n = p["n"].as_u64().unwrap();
+        assert!(n > 0 && n <= 16 * 12, "stride-4 subsampling of 64×48: {n}");
+        assert!(p["classes"].get("1").is_some() && p["classes"].get("2").is_some());
+    }
+    for a in per_pair(&rec, "/world/scene_flow", "Arrows3D:vectors", &t.stamps) {
+        assert!(a["n"].as_u64().unwrap() > 0, "moving points have arrows");
+    }
+
+    // Statistics equal the output's PairStats.
+    close(
+        &scalars(&rec, "inliers", &t.stamps),
+        &t.inliers,
+        0.0,
+        "inliers",
+    );
+    close(
+        &scalars(&rec, "points_used", &t.stamps),
+        &t.points_used,
+        0.0,
+        "points_used",
+    );
+    close(
+        &scalars(&rec, "residual_px", &t.stamps),
+        &t.residual_px,
+        1e-6,
+        "residual_px",
+    );
+    let ratio: Vec<f64> = t
+        .rigid_pixels
+        .iter()
+        .map(|&r| r as f64 / (64.0 * 48.0))
+        .collect();
+    close(
+        &scalars(&rec, "rigid_ratio", &t.stamps),
+        &ratio,
+        1e-9,
+        "rigid_ratio",
+    );
+}
+
+/// Without --input and without a sink flag: OUT.rrd beside OUT.mcap, images at half size
+/// and JPEG, no colour, depth or 3D points (nothing to back-project).
+#[test]
+fn view_defaults_to_an_rrd_beside_the_log_and_honours_scale_and_jpeg() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("x.mcap");
+    let output = dir.path().join("out.mcap");
+    synth(&input, "64", "48");
+    ok(&[
+        "process",
+        input.to_str().unwrap(),
+        "-o",
+        output.to_str().unwrap(),
+        "--flow",
+        "gt",
+        "--rigidity",
+        "gt",
+    ]);
+    ok(&[
+        "view",
+        output.to_str().unwrap(),
+        "--viz-scale",
+        "2",
+        "--viz-jpeg",
+        "80",
+    ]);
+    let rrd = dir.path().join("out.rrd");
+    assert!(rrd.exists(), "default output OUT.rrd");
+    let rec = read_rrd(&rrd);
+    let stamps = truth(&input, &output).stamps;
+    for f in per_pair(
+        &rec,
+        "/world/camera/image/optical_flow",
+        "EncodedImage:blob",
+        &stamps,
+    ) {
+        assert_eq!(f["jpeg"], true, "flow pictures as JPEG");
+    }
+    for f in per_pair(
+        &rec,
+        "/world/camera/image/rigidity",
+        "SegmentationImage:format",
+        &stamps,
+    ) {
+        assert_eq!(
+            (f["width"].as_u64(), f["height"].as_u64()),
+            (Some(32), Some(24))
+        );
+    }
+    per_pair(&rec, "/world/camera", "Transform3D:translation", &stamps);
+    per_pair(&rec, "/stats/inliers", "Scalars:scalars", &stamps);
+    for absent in [
+        "/world/camera/image/color",
+        "/world/camera/image/depth",
+        "/world/points",
+    ] {
+        assert!(
+            rec["entities"].get(absent).is_none(),
+            "{absent} needs the input log"
+        );
+    }
+}
+
+/// Bad input is named: a log that is not a rigidflow output, an input of another size,
+/// and --spawn without a viewer on PATH. No recording is left behind.
+#[test]
+fn view_names_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("x.mcap");
+    let small = dir.path().join("small.mcap");
+    let output = dir.path().join("out.mcap");
+    synth(&input, "64", "48");
+    synth(&small, "32", "24");
+    ok(&[
+        "process",
+        input.to_str().unwrap(),
+        "-o",
+        output.to_str().unwrap(),
+        "--flow",
+        "gt",
+        "--rigidity",
+        "gt",
+    ]);
+
+    let rrd = dir.path().join("a.rrd");
+    let run = rigidflow(&[
+        "view",
+        input.to_str().unwrap(),
+        "--rrd",
+        rrd.to_str().unwrap(),
+    ]);
+    assert_eq!(run.code, 1, "{}", run.stderr);
+    assert!(
+        run.stderr.contains("x.mcap") && run.stderr.contains("/rigidflow/"),
+        "{}",
+        run.stderr
+    );
+    assert!(!rrd.exists() && !dir.path().join("a.rrd.partial").exists());
+
+    let run = rigidflow(&[
+        "view",
+        output.to_str().unwrap(),
+        "--input",
+        small.to_str().unwrap(),
+        "--rrd",
+        rrd.to_str().unwrap(),
+    ]);
+    assert_eq!(run.code, 1, "{}", run.stderr);
+    assert!(
+        run.stderr.contains("pair 0") && run.stderr.contains("32×24"),
+        "{}",
+        run.stderr
+    );
+    assert!(!rrd.exists() && !dir.path().join("a.rrd.partial").exists());
+
+    let out = Command::new(env!("CARGO_BIN_EXE_rigidflow"))
+        .args(["view", output.to_str().unwrap(), "--spawn"])
+        .env("PATH", dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--spawn") && stderr.contains("rerun-sdk==0.36.3"),
+        "{stderr}"
+    );
+}
