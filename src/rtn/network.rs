@@ -57,16 +57,26 @@ struct Conv {
 }
 
 impl Conv {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+    /// `fast`: inference on the CPU through im2col + GEMM (see [`conv2d_gemm`]).
+    fn forward(&self, x: &Tensor, fast: bool) -> candle_core::Result<Tensor> {
         let c = self.bias.dim(0)?;
-        x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?
-            .broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
+        let y = if fast {
+            conv2d_gemm(x, &self.weight, self.stride, self.padding)?
+        } else {
+            x.conv2d(&self.weight, self.padding, self.stride, 1, 1)?
+        };
+        y.broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
     }
 
-    fn forward_transposed(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+    fn forward_transposed(&self, x: &Tensor, fast: bool) -> candle_core::Result<Tensor> {
         let c = self.bias.dim(0)?;
-        x.conv_transpose2d(&self.weight, self.padding, 0, self.stride, 1)?
-            .broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
+        let k = self.weight.dim(2)?;
+        let y = if fast && (k, self.stride, self.padding) == (4, 2, 1) {
+            subpixel_transposed_conv(x, &self.weight)?
+        } else {
+            x.conv_transpose2d(&self.weight, self.padding, 0, self.stride, 1)?
+        };
+        y.broadcast_add(&self.bias.reshape((1, c, 1, 1))?)
     }
 
     /// A 1×1 convolution applied to a `[B, C]` vector.
@@ -75,6 +85,103 @@ impl Conv {
         x.matmul(&self.weight.reshape((o, i))?.t()?)?
             .broadcast_add(&self.bias)
     }
+}
+
+/// A 4×4, stride-2, padding-1 transposed convolution (the decoder's) computed as one 3×3
+/// convolution with four output phases followed by a pixel shuffle: output pixel
+/// (2m + a, 2n + b) only sees input rows m-1..m+1 and columns n-1..n+1, through taps
+/// ky = 1, 3 (a = 0, rows m, m-1) or 2, 0 (a = 1, rows m, m+1) of the 4×4 kernel. Same
+/// result as `conv_transpose2d` (to float rounding), through candle's im2col + GEMM
+/// convolution instead of its direct transposed one, which is several times slower on
+/// CPU; built from tensor ops, so gradients flow for training too.
+fn subpixel_transposed_conv(x: &Tensor, weight: &Tensor) -> candle_core::Result<Tensor> {
+    let (c_in, c_out) = (weight.dim(0)?, weight.dim(1)?);
+    let (b, _, h, w) = x.dims4()?;
+    // Tap of the 4×4 kernel for output phase `a` and input offset `d` (-1, 0, 1).
+    let tap = |a: usize, d: i32| -> Option<usize> {
+        match (a, d) {
+            (0, 0) => Some(1),
+            (0, -1) => Some(3),
+            (1, 0) => Some(2),
+            (1, 1) => Some(0),
+            _ => None,
+        }
+    };
+    let zeros = Tensor::zeros((c_in, c_out, 1, 1), weight.dtype(), weight.device())?;
+    let mut phases = Vec::with_capacity(4);
+    for a in 0..2 {
+        for bb in 0..2 {
+            let mut rows = Vec::with_capacity(3);
+            for u in 0..3i32 {
+                let mut cols = Vec::with_capacity(3);
+                for v in 0..3i32 {
+                    let t = match (tap(a, u - 1), tap(bb, v - 1)) {
+                        (Some(ky), Some(kx)) => weight.narrow(2, ky, 1)?.narrow(3, kx, 1)?,
+                        _ => zeros.clone(),
+                    };
+                    cols.push(t);
+                }
+                rows.push(Tensor::cat(&cols, 3)?);
+            }
+            // (c_in, c_out, 3, 3) → (c_out, c_in, 3, 3)
+            phases.push(Tensor::cat(&rows, 2)?.transpose(0, 1)?);
+        }
+    }
+    // Output channel o * 4 + (2a + b).
+    let kernel = Tensor::stack(&phases, 1)?.reshape((c_out * 4, c_in, 3, 3))?;
+    conv2d_gemm(x, &kernel, 1, 1)?
+        .reshape((b, c_out, 2, 2, h, w))?
+        .permute((0, 1, 4, 2, 5, 3))?
+        .contiguous()?
+        .reshape((b, c_out, 2 * h, 2 * w))
+}
+
+/// A convolution (dilation 1, one group) as im2col + one matrix product: candle 0.11's
+/// CPU `conv2d` is a direct loop of dot products, several times slower than its GEMM at
+/// the RTN's sizes. Inference only (the columns are built outside the autograd graph);
+/// the same sums in another order, so results agree with `conv2d` to float rounding.
+fn conv2d_gemm(
+    x: &Tensor,
+    weight: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> candle_core::Result<Tensor> {
+    use rayon::prelude::*;
+    let (b, c, h, w) = x.dims4()?;
+    let (o, _, kh, kw) = weight.dims4()?;
+    let ho = (h + 2 * padding - kh) / stride + 1;
+    let wo = (w + 2 * padding - kw) / stride + 1;
+    let input = x.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+    let row_len = c * kh * kw;
+    let pixels = ho * wo;
+    // Columns as [B, C·kh·kw, Ho·Wo]: one row per (channel, tap), so the product with the
+    // [O, C·kh·kw] kernel is already [B, O, Ho·Wo] (no transpose afterwards).
+    let mut cols = vec![0f32; b * row_len * pixels];
+    cols.par_chunks_mut(pixels)
+        .enumerate()
+        .for_each(|(r, row)| {
+            let (bi, rest) = (r / row_len, r % row_len);
+            let (ci, tap) = (rest / (kh * kw), rest % (kh * kw));
+            let (ky, kx) = (tap / kw, tap % kw);
+            let ch = &input[(bi * c + ci) * h * w..(bi * c + ci + 1) * h * w];
+            for oy in 0..ho {
+                let iy = (oy * stride + ky) as isize - padding as isize;
+                if iy < 0 || iy as usize >= h {
+                    continue;
+                }
+                let src = &ch[iy as usize * w..(iy as usize + 1) * w];
+                let dst = &mut row[oy * wo..(oy + 1) * wo];
+                for (ox, d) in dst.iter_mut().enumerate() {
+                    let ix = (ox * stride + kx) as isize - padding as isize;
+                    if ix >= 0 && (ix as usize) < w {
+                        *d = src[ix as usize];
+                    }
+                }
+            }
+        });
+    let cols = Tensor::from_vec(cols, (b, row_len, pixels), x.device())?;
+    let kernel = weight.reshape((o, row_len))?;
+    kernel.broadcast_matmul(&cols)?.reshape((b, o, ho, wo))
 }
 
 /// Every parameter's name and shape for a configuration, in a fixed order, with the
@@ -286,8 +393,11 @@ impl Rtn {
         let mut x = input
             .pad_with_zeros(2, 0, ph - h)?
             .pad_with_zeros(3, 0, pw - w)?;
+        // Inference on the CPU takes the GEMM path; training keeps candle's convolutions
+        // (they carry the gradients).
+        let fast = !train && x.device().is_cpu() && x.dtype() == DType::F32;
         for (conv, bn) in &self.encoder {
-            x = bn.forward_t(&conv.forward(&x)?, train)?.relu()?;
+            x = bn.forward_t(&conv.forward(&x, fast)?, train)?.relu()?;
         }
         let pooled = x.flatten_from(2)?.mean(2)?;
         let pose = Tensor::cat(
@@ -299,8 +409,8 @@ impl Rtn {
         )?;
         let mut logits = Vec::with_capacity(SCALES);
         for (deconv, head) in self.decoder.iter().zip(&self.rigidity_heads) {
-            x = deconv.forward_transposed(&x)?.relu()?;
-            logits.push(head.forward(&x)?);
+            x = deconv.forward_transposed(&x, fast)?.relu()?;
+            logits.push(head.forward(&x, fast)?);
         }
         // Coarsest first so far; return full resolution first, cropped to the input.
         logits.reverse();
@@ -315,6 +425,52 @@ impl Rtn {
 
 #[cfg(test)]
 mod tests {
+
+    /// The sub-pixel form of the decoder's transposed convolution equals candle's
+    /// `conv_transpose2d` (to float rounding) on random weights and inputs.
+    #[test]
+    fn subpixel_transposed_conv_matches_conv_transpose2d() {
+        let dev = Device::Cpu;
+        let x = Tensor::randn(0f32, 1.0, (2, 5, 3, 4), &dev).unwrap();
+        let w = Tensor::randn(0f32, 1.0, (5, 3, 4, 4), &dev).unwrap();
+        let fast = subpixel_transposed_conv(&x, &w).unwrap();
+        let slow = x.conv_transpose2d(&w, 1, 0, 2, 1).unwrap();
+        let direct = x
+            .conv2d(
+                &w.transpose(0, 1).unwrap().contiguous().unwrap(),
+                1,
+                2,
+                1,
+                1,
+            )
+            .unwrap();
+        let gemm =
+            conv2d_gemm(&x, &w.transpose(0, 1).unwrap().contiguous().unwrap(), 2, 1).unwrap();
+        let d2 = (direct - gemm)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d2 < 1e-4, "im2col + GEMM differs from conv2d by {d2}");
+        assert_eq!(fast.dims(), slow.dims());
+        let diff = (fast - slow)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-4, "max difference {diff}");
+    }
+
     use super::*;
 
     fn tiny() -> RtnConfig {

@@ -7,8 +7,9 @@
 //! Semantics shared by both:
 //! - A topic has one publisher (a restarted stage may briefly make two) and any number
 //!   of subscribers; every subscriber gets every message, in order.
-//! - A subscriber receives what is published *after* it was created: the runner creates
-//!   every subscriber before it starts any publisher (in the multi-process layout a
+//! - A subscriber receives what is published *after* it was created and connected
+//!   ([`Subscriber::connect`]): the runner creates and connects every subscriber before
+//!   it starts any publisher (in the multi-process layout a
 //!   publisher waits for its subscribers with [`Publisher::wait_for_subscribers`]).
 //! - [`Mode::Offline`]: a publisher blocks while any subscriber's buffer is full, so
 //!   nothing is dropped. [`Mode::Live`]: the oldest queued sample is overwritten; each
@@ -372,6 +373,10 @@ pub(crate) mod tests {
             let mut slow = t.subscriber::<RgbdFrame>("frame", &cfg).unwrap();
             let mut publisher = t.publisher::<RgbdFrame>("frame", &cfg).unwrap();
             assert_eq!(publisher.subscriber_count().unwrap(), 2, "{name}");
+            // The runner's protocol: connect every subscriber before the first send
+            // (iceoryx2 blocks only on connected subscribers; see Subscriber::connect).
+            fast.connect().unwrap();
+            slow.connect().unwrap();
             let sender = std::thread::spawn(move || {
                 for seq in 0..200 {
                     publisher.send(&tiny_frame(seq)).unwrap();
