@@ -86,3 +86,64 @@ fn train_then_process_with_the_model() {
     assert_eq!(run.code, 1);
     assert!(run.stderr.contains("bad.safetensors"), "{}", run.stderr);
 }
+
+/// The shipped model (built into the binary, the default `--rigidity rtn`) beats the
+/// trivial "all rigid" mask on a synthetic `high` sequence it was not trained on: its raw
+/// mask (no geometric check) has a clearly higher mean IoU against the ground truth. A
+/// model that learned nothing scores like "all rigid" (about half of the mean IoU, since
+/// the moving class is missed entirely), so this fails for a broken or untrained model.
+#[test]
+fn shipped_model_beats_all_rigid_on_synth_high() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("high.mcap");
+    let run = rigidflow(&[
+        "synth",
+        "--preset",
+        "high",
+        "--seed",
+        "424242",
+        "--frames",
+        "6",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "-o",
+        log.to_str().unwrap(),
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    let iou = |extra: &[&str], name: &str| -> f64 {
+        let out = dir.path().join(format!("{name}.mcap"));
+        let args = [
+            "process",
+            log.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        let run = rigidflow(&[&args[..], extra].concat());
+        assert_eq!(run.code, 0, "{}", run.stderr);
+        let run = rigidflow(&[
+            "eval",
+            out.to_str().unwrap(),
+            "--gt",
+            log.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(run.code, 0, "{}", run.stderr);
+        let report: serde_json::Value = serde_json::from_str(&run.stdout).unwrap();
+        report["groups"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|g| g["group"] == "all")
+            .unwrap()["rigidity_mean_iou"]
+            .as_f64()
+            .unwrap()
+    };
+    let all_rigid = iou(&["--rigidity", "none"], "all_rigid");
+    let shipped = iou(&["--no-rigidity-check"], "shipped");
+    assert!(
+        shipped > all_rigid + 0.2 && shipped > 0.5,
+        "shipped RTN mean IoU {shipped:.3} vs all rigid {all_rigid:.3}"
+    );
+}
