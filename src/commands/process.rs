@@ -56,6 +56,12 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let pipeline = &args.pipeline;
     set_threads(pipeline.threads)?;
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
+    // Opened before any output exists, so a refused transport leaves nothing behind.
+    let transport = if args.processes {
+        None
+    } else {
+        Some(open_transport(pipeline.transport)?)
+    };
 
     let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
     // Frames kept for the recording (the sink sees only the pair results).
@@ -121,19 +127,20 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         bar.inc(1);
         Ok(())
     };
-    let result = if args.processes {
-        drop(stages);
-        run_in_processes(pipeline, &input, &stop, source, sink)
-    } else {
-        let transport = open_transport(pipeline.transport)?;
-        graph::run_graph(
-            &transport,
+    let result = match &transport {
+        Some(transport) => graph::run_graph(
+            transport,
             &GraphConfig::offline(),
             stages,
             &stop,
             source,
             sink,
-        )
+        ),
+        None => {
+            // The stage processes build their own stages (this run checked the settings).
+            drop(stages);
+            run_in_processes(pipeline, &input, &stop, source, sink)
+        }
     };
     bar.finish_and_clear();
     let report = match result {
@@ -229,7 +236,11 @@ where
             let _ = child.kill();
         }
         match child.wait() {
-            Ok(status) if status.success() || result.is_err() => {}
+            // An interrupted run's children saw the signal too and exit 3 after the end.
+            Ok(status)
+                if status.success()
+                    || result.is_err()
+                    || (stop.load(Ordering::SeqCst) && status.code() == Some(3)) => {}
             Ok(status) => failures.push(format!("the {name} stage process ended with {status}")),
             Err(e) => failures.push(format!("waiting for the {name} stage process: {e}")),
         }

@@ -19,13 +19,13 @@ pub fn run(args: &StageArgs) -> anyhow::Result<Outcome> {
     let needs_log = (args.name == StageName::Flow && p.flow == FlowArg::Gt)
         || (args.name == StageName::Rigidity && p.rigidity == RigidityArg::Gt);
     let reader = match (&args.input, needs_log) {
-        (Some(path), _) => Some((LogReader::open(path)?, ())),
+        (Some(path), _) => Some(LogReader::open(path)?),
         (None, true) => {
             anyhow::bail!("--input IN.mcap is needed: this stage reads ground truth from the log")
         }
         (None, false) => None,
     };
-    let reader = reader.as_ref().map(|(r, _)| r);
+    let reader = reader.as_ref();
     let stage = match args.name {
         StageName::Flow => OneStage::Flow(super::process::flow_stage(p, reader)?),
         StageName::Rigidity => OneStage::Rigidity(super::process::rigidity_stage(p, reader)?),

@@ -167,12 +167,10 @@ impl FrameOutlet {
 
 /// Runs a stage that turns each pair of consecutive frames into one message.
 fn pair_stage<M: super::wire::Wire>(
-    name: &'static str,
     frames: &mut dyn Subscriber<RgbdFrame>,
     out: &mut dyn Publisher<M>,
     mut process: impl FnMut(&RgbdFrame, &RgbdFrame) -> Result<M, StageError>,
 ) -> Result<StageReport, PipelineError> {
-    let _ = name;
     let mut report = StageReport::default();
     let mut prev: Option<RgbdFrame> = None;
     loop {
@@ -204,7 +202,7 @@ pub fn run_flow_stage(
     frames: &mut dyn Subscriber<RgbdFrame>,
     out: &mut dyn Publisher<FlowPairMsg>,
 ) -> Result<StageReport, PipelineError> {
-    pair_stage("flow", frames, out, |a, b| stage.process(a, b))
+    pair_stage(frames, out, |a, b| stage.process(a, b))
 }
 
 /// The rigidity stage's loop: frames in, [`RigidityMsg`] out.
@@ -213,7 +211,7 @@ pub fn run_rigidity_stage(
     frames: &mut dyn Subscriber<RgbdFrame>,
     out: &mut dyn Publisher<RigidityMsg>,
 ) -> Result<StageReport, PipelineError> {
-    pair_stage("rigidity", frames, out, |a, b| stage.process(a, b))
+    pair_stage(frames, out, |a, b| stage.process(a, b))
 }
 
 /// The next item of a subscriber, or `None` at the end of its stream.

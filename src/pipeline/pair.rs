@@ -70,7 +70,9 @@ impl Default for PoseConfig {
             method: PoseMethod::Refine,
             refine: RefineConfig::default(),
             ransac: RansacConfig::default(),
-            verify: Some(VerifyConfig::default()),
+            // Opt-in: for a learned mask (process turns it on with --rigidity rtn);
+            // a ground-truth mask is kept as it is.
+            verify: None,
         }
     }
 }
