@@ -206,8 +206,8 @@ def replace_all(b, old, new):
 
 DAMAGE_STOPS = ("a damaged chunk ends the read: the intact chunks after it, which the summary's chunk index "
                 "locates, are lost; it should be skipped (reported) and reading go on")
-MISLEADING = ("process reports a stream-discovery error from the part read before the damage (e.g. 'no depth "
-              "image topic') and never mentions the damage; the error must name the damaged chunk")
+MISLEADING = ("process's stream-discovery error comes from the part read before the damage (e.g. 'no depth "
+              "image topic'); it now names the damage as well, but the intact rest is still not read")
 ANY = {"min": 0}
 
 # Expectations judged after running the tool (see each case's `why`); `pairs` may be
@@ -230,7 +230,7 @@ JUDGED = {
     "flip_spread_4": {"exit": 3, "pairs": {"min": 1}},
     "flip_spread_5": {"exit": 3, "pairs": ANY},
     "flip_spread_6": {"exit": 3, "pairs": ANY},
-    "flip_spread_7": {"exit": [1, 3], "stderr": ["{file}", "damaged"], "pairs": ANY, "known_defect": MISLEADING},
+    "flip_spread_7": {"exit": [1, 3], "stderr": ["{file}", "damaged"], "pairs": ANY},
     "crc_chunk_wrong": {"pairs": 2, "known_defect": DAMAGE_STOPS + "; and " + MISLEADING},
     "crc_data_end_wrong": {"stderr": [], "exit": [0, 3], "pairs": 3},
     "crc_summary_wrong": {"stderr": [], "exit": [0, 3], "pairs": 3},
@@ -245,13 +245,12 @@ JUDGED = {
     "len_schema_name_huge": {"exit": 3, "stderr": ["{file}", "data loss"], "pairs": 3},
     "count_statistics_lie": {"stderr": [], "exit": 0, "stdout": ["messages: 16 "], "pairs": None},
     "len_summary_start_past_end": {"stderr": [], "exit": [0, 3], "pairs": 3},
-    "cdr_data_length_huge": {"known_defect": "a malformed CDR message aborts the whole run (exit 1, no output) "
-                             "where a malformed image skips its frame (exit 3)"},
-    "cdr_truncated": {"known_defect": "a malformed CDR message aborts the whole run (exit 1, no output)"},
-    "cdr_string_length_huge": {"pairs": 1, "known_defect": "a malformed CDR message aborts the whole run "
-                               "(exit 1, no output): the pair 2-3 is lost"},
-    "cdr_empty": {"pairs": 1, "known_defect": "a malformed CDR message aborts the whole run (exit 1, no "
-                  "output): the pair 0-1, processed before it, is lost"},
+    # An undecodable message is skipped at scan time and reported (exit 3); the frames
+    # around it pair with each other, as they would in a recording that dropped a frame.
+    "cdr_data_length_huge": {"exit": 3, "stderr": ["{file}", "does not decode", "message 0"], "pairs": 2},
+    "cdr_truncated": {"exit": 3, "stderr": ["{file}", "does not decode", "message 0"], "pairs": 2},
+    "cdr_string_length_huge": {"exit": 3, "stderr": ["{file}", "does not decode", "message 1"], "pairs": 2},
+    "cdr_empty": {"exit": 3, "stderr": ["{file}", "does not decode", "message 2"], "pairs": 2},
     "compression_unknown": {"exit": 1, "pairs": None},
     "compression_unknown_zstd_renamed": {"exit": 1, "pairs": None},
     "schema_encoding_unknown": {"exit": 1, "known_defect": "image schemas in an unknown schema encoding are "
@@ -267,11 +266,7 @@ JUDGED = {
     "depth_step_short": {"pairs": 2}, "depth_zero_size": {"pairs": 1}, "depth_huge": {"pairs": 2},
     "depth_nan_some": {"stderr": ["pose failures 0"]},
     "depth_inf_some": {"stderr": ["pose failures 0"]},
-    "depth_negative_some": {"stderr": ["pose failures 0"], "known_defect":
-                            "a quarter of depth pixels negative makes every pose fail ('too few "
-                            "correspondences: 0', pose failures 3) while a third NaN or a fifth inf gives 0 "
-                            "failures: negative depth is not treated like "
-                            "other invalid depth"},
+    "depth_negative_some": {"stderr": ["pose failures 0"]},
     "depth_nan_all": {"exit": 0, "stderr": ["pose failures 3"], "pairs": 3},
     "depth_zero_all": {"exit": 0, "stderr": ["pose failures 3"], "pairs": 3},
     "depth_huge_values": {"exit": 0, "stderr": ["pose failures 3"], "pairs": 3},
@@ -281,9 +276,8 @@ JUDGED = {
     "caminfo_fy_negative": {"exit": 3, "stderr": ["{file}", INFO, "message 0", "invalid K"], "pairs": 0},
     "caminfo_size_mismatch": {"exit": 3, "stderr": ["{file}", INFO, "640×480"], "pairs": 0},
     "stamps_nonmonotonic": {"exit": 0, "stderr": [], "pairs": 3},
-    "stamps_duplicated": {"exit": 0, "stderr": ["{file}", "stamp"], "pairs": 3, "known_defect":
-                          "frames 1 and 2 share a stamp: the output holds two pairs with the same stamp "
-                          "(a zero-time pair) and nothing is reported"},
+    # The second frame of a repeated stamp is skipped with a line naming it (exit 3).
+    "stamps_duplicated": {"exit": 3, "stderr": ["{file}", "repeats the previous frame"], "pairs": 2},
     "stamps_depth_50ms_late": {"exit": 0, "stderr": [], "pairs": 2,
                                "why": "depth k is 17 ms from colour k+1 (within --max-dt-ms 20): associate.py "
                                       "pairs those, 2 pairs"},
@@ -548,7 +542,10 @@ def main():
                  "a third NaN: invalid pixels, motion still finite")
     depth_values("depth_inf_some", lambda i, v: (inf if i % 2 else -inf) if i % 5 == 0 else v, 0, 3,
                  "a fifth +-inf: invalid")
-    depth_values("depth_negative_some", lambda i, v: -v if i % 4 == 0 else v, 0, 3,
+    # Runs of 7 pixels, a quarter of them: "every 4th pixel" would be every 4th column
+    # at this width, exactly the refinement's stride-4 sampling grid, and test aliasing
+    # instead of negative depth.
+    depth_values("depth_negative_some", lambda i, v: -v if (i // 7) % 4 == 0 else v, 0, 3,
                  "a quarter negative: invalid")
     depth_values("depth_nan_all", lambda i, v: nan, "SEE", "SEE", "every depth NaN", stderr=["SEE"])
     depth_values("depth_zero_all", lambda i, v: 0.0, "SEE", "SEE", "every depth 0 (no depth at all)",

@@ -42,6 +42,7 @@ pub fn inspect_file(
         streams.as_ref().map_err(|e| e.clone()),
     );
     print!("{report}");
+    let skipped = super::report_unreadable(&scan);
     if let Some(err) = scan.damage {
         if scan.messages_read == 0 {
             return Err(err).context("no message could be read");
@@ -53,6 +54,9 @@ pub fn inspect_file(
             scan.bytes_read,
             reader.file_len()
         );
+        return Ok(Outcome::DataLoss);
+    }
+    if skipped {
         return Ok(Outcome::DataLoss);
     }
     Ok(Outcome::Complete)

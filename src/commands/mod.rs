@@ -35,3 +35,18 @@ pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     bar.set_style(style);
     bar
 }
+
+/// Reports the messages a scan skipped because they did not decode (at most five in
+/// full, then a count); returns whether there were any, i.e. whether data was lost.
+pub fn report_unreadable(scan: &crate::log::rgbd::LogScan) -> bool {
+    for line in scan.unreadable.iter().take(5) {
+        eprintln!("rigidflow: skipped a message that does not decode: {line}");
+    }
+    if scan.unreadable.len() > 5 {
+        eprintln!(
+            "rigidflow: … and {} more undecodable messages",
+            scan.unreadable.len() - 5
+        );
+    }
+    !scan.unreadable.is_empty()
+}

@@ -52,7 +52,17 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             return Err(e).context("no message could be read");
         }
     }
-    let streams = log.rgbd_streams(&input, &args.stream.options(args.intrinsics.get()))?;
+    let streams = log
+        .rgbd_streams(&input, &args.stream.options(args.intrinsics.get()))
+        .map_err(|e| match &log.damage {
+            // Stream discovery only saw the part before the damage: say so first.
+            Some(damage) => anyhow::anyhow!(
+                "{e}\n(the log is damaged: {damage}; only the {} messages before the damage were read)",
+                log.messages_read
+            ),
+            None => e.into(),
+        })?;
+    let skipped_messages = super::report_unreadable(&log);
     let pipeline = &args.pipeline;
     set_threads(pipeline.threads)?;
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
@@ -75,12 +85,27 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let mut notes = Notes::default();
     let source_bar = bar.clone();
     let source = |outlet: &mut graph::FrameOutlet, should_stop: &dyn Fn() -> bool| {
+        let mut last_stamp_ns: Option<u64> = None;
         for item in RgbdReader::new(&reader, &streams).map_err(edge)? {
             if should_stop() {
                 break;
             }
             match item {
+                Ok(frame) if last_stamp_ns == Some(frame.stamp_ns) => {
+                    // Two frames with one stamp would give a pair with no time between
+                    // its frames and two outputs at one stamp: keep the first.
+                    source_bar.suspend(|| {
+                        eprintln!(
+                            "rigidflow: {}: skipping frame {} of the colour stream: its stamp {} repeats the previous frame's",
+                            input.display(),
+                            frame.seq,
+                            frame.stamp_ns
+                        )
+                    });
+                    skipped_frames += 1;
+                }
                 Ok(frame) => {
+                    last_stamp_ns = Some(frame.stamp_ns);
                     kept_frames.keep(&frame);
                     outlet.publish(frame)?
                 }
@@ -171,7 +196,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         eprintln!("rigidflow: data loss: {why}; the output holds every pair before the damage");
         return Ok(Outcome::DataLoss);
     }
-    if skipped_frames > 0 {
+    if skipped_frames > 0 || skipped_messages {
         return Ok(Outcome::DataLoss);
     }
     Ok(Outcome::Complete)

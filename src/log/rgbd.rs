@@ -132,6 +132,9 @@ pub struct LogScan {
     pub mode: super::ReadMode,
     /// The damage that ended the pass early, if any.
     pub damage: Option<LogError>,
+    /// Messages that were read but did not decode (malformed CDR, bad stamps), each as
+    /// "FILE: topic T, message N: why"; they were skipped.
+    pub unreadable: Vec<String>,
     /// `/tf` transforms, in log order.
     pub transforms: Vec<StampedTransform>,
     /// Transforms skipped because their rotation is not a unit quaternion.
@@ -177,6 +180,7 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
     let mut camera_infos: HashMap<String, Vec<CameraInfoEntry>> = HashMap::new();
     let mut transforms = Vec::new();
     let mut invalid_transforms = 0;
+    let mut unreadable = Vec::new();
     let mut damage = None;
     let mut ordinal = 0u64;
     let mut iter = reader.messages()?;
@@ -213,71 +217,87 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
         });
         let is_cdr = channel.message_encoding == "cdr";
         let topic = channel.topic.as_str();
-        let mut image_stamp = None;
-        match schema_name.as_str() {
-            schema::IMAGE if is_cdr => {
-                let m: ros::Image =
-                    decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
-                if entry.image_encoding.is_none() {
-                    entry.image_encoding = Some(m.encoding.to_string());
-                    entry.image_size = Some((m.width, m.height));
-                    entry.image_kind = Some(img::kind_of_encoding(&m.encoding));
+        // A message that does not decode is skipped and counted (the frame it carried
+        // cannot pair); the run goes on and reports the loss.
+        let decoded = (|| -> Result<Option<ros::Time>, LogError> {
+            let mut image_stamp = None;
+            match schema_name.as_str() {
+                schema::IMAGE if is_cdr => {
+                    let m: ros::Image =
+                        decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
+                    if entry.image_encoding.is_none() {
+                        entry.image_encoding = Some(m.encoding.to_string());
+                        entry.image_size = Some((m.width, m.height));
+                        entry.image_kind = Some(img::kind_of_encoding(&m.encoding));
+                    }
+                    image_stamp = Some(m.header.stamp);
                 }
-                image_stamp = Some(m.header.stamp);
-            }
-            schema::COMPRESSED_IMAGE if is_cdr => {
-                let m: ros::CompressedImage =
-                    decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
-                if entry.image_encoding.is_none() {
-                    let format = m.format.to_string();
-                    let depthish = topic.contains("depth")
-                        || format.contains("16UC1")
-                        || format.contains("compressedDepth");
-                    entry.image_kind = Some(if depthish {
-                        ImageKind::Depth
-                    } else {
-                        ImageKind::Color
-                    });
-                    entry.image_encoding = Some(format);
+                schema::COMPRESSED_IMAGE if is_cdr => {
+                    let m: ros::CompressedImage =
+                        decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
+                    if entry.image_encoding.is_none() {
+                        let format = m.format.to_string();
+                        let depthish = topic.contains("depth")
+                            || format.contains("16UC1")
+                            || format.contains("compressedDepth");
+                        entry.image_kind = Some(if depthish {
+                            ImageKind::Depth
+                        } else {
+                            ImageKind::Color
+                        });
+                        entry.image_encoding = Some(format);
+                    }
+                    image_stamp = Some(m.header.stamp);
                 }
-                image_stamp = Some(m.header.stamp);
-            }
-            schema::CAMERA_INFO if is_cdr => {
-                let m: ros::CameraInfo =
-                    decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
-                let stamp_ns = m.header.stamp.to_ns().unwrap_or(message.log_time);
-                camera_infos
-                    .entry(topic.to_string())
-                    .or_default()
-                    .push(CameraInfoEntry {
-                        stamp_ns,
-                        index_on_topic: index,
-                        size: (m.width, m.height),
-                        intrinsics: intrinsics_of(&m),
-                    });
-            }
-            schema::TF_MESSAGE if is_cdr => {
-                let m: ros::TfMessage =
-                    decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
-                for t in &m.transforms {
-                    let Some(pose) = se3_of(&t.transform) else {
-                        invalid_transforms += 1;
-                        continue;
-                    };
-                    transforms.push(StampedTransform {
-                        stamp_ns: t.header.stamp.to_ns().unwrap_or(message.log_time),
-                        parent: t.header.frame_id.to_string(),
-                        child: t.child_frame_id.to_string(),
-                        parent_from_child: pose,
-                    });
+                schema::CAMERA_INFO if is_cdr => {
+                    let m: ros::CameraInfo =
+                        decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
+                    let stamp_ns = m.header.stamp.to_ns().unwrap_or(message.log_time);
+                    camera_infos
+                        .entry(topic.to_string())
+                        .or_default()
+                        .push(CameraInfoEntry {
+                            stamp_ns,
+                            index_on_topic: index,
+                            size: (m.width, m.height),
+                            intrinsics: intrinsics_of(&m),
+                        });
                 }
+                schema::TF_MESSAGE if is_cdr => {
+                    let m: ros::TfMessage =
+                        decode_cdr(&message.data).map_err(|e| msg_err(path, topic, index, e))?;
+                    for t in &m.transforms {
+                        let Some(pose) = se3_of(&t.transform) else {
+                            invalid_transforms += 1;
+                            continue;
+                        };
+                        transforms.push(StampedTransform {
+                            stamp_ns: t.header.stamp.to_ns().unwrap_or(message.log_time),
+                            parent: t.header.frame_id.to_string(),
+                            child: t.child_frame_id.to_string(),
+                            parent_from_child: pose,
+                        });
+                    }
+                }
+                _ => {}
             }
-            _ => {}
-        }
+            Ok(image_stamp)
+        })();
+        let image_stamp = match decoded {
+            Ok(stamp) => stamp,
+            Err(e) => {
+                unreadable.push(e.to_string());
+                None
+            }
+        };
         if let Some(stamp) = image_stamp {
-            let stamp_ns = stamp
-                .to_ns()
-                .ok_or_else(|| msg_err(path, topic, index, "negative or malformed header stamp"))?;
+            let Some(stamp_ns) = stamp.to_ns() else {
+                unreadable.push(
+                    msg_err(path, topic, index, "negative or malformed header stamp").to_string(),
+                );
+                ordinal += 1;
+                continue;
+            };
             image_stamps
                 .entry(topic.to_string())
                 .or_default()
@@ -296,6 +316,7 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
         bytes_read: iter.bytes_read(),
         mode: reader.mode(),
         damage,
+        unreadable,
         transforms,
         invalid_transforms,
         image_stamps,
