@@ -253,15 +253,11 @@ JUDGED = {
     "cdr_empty": {"exit": 3, "stderr": ["{file}", "does not decode", "message 2"], "pairs": 2},
     "compression_unknown": {"exit": 1, "pairs": None},
     "compression_unknown_zstd_renamed": {"exit": 1, "pairs": None},
-    "schema_encoding_unknown": {"exit": 1, "known_defect": "image schemas in an unknown schema encoding are "
-                                "decoded as ros2msg/CDR anyway (exit 0, 3 pairs); should be rejected, naming "
-                                "the encoding"},
-    "message_encoding_unknown": {"exit": 1, "known_defect": "the error says 'no colour image topic' and does "
-                                 "not name the topic or its unsupported message encoding `cbor`"},
-    "color_encoding_unknown": {"exit": 1, "pairs": None, "known_defect": "the error says 'no colour image "
-                               "topic (rgb8, ...)' and does not name /camera/color/image_raw or `yuv422`"},
-    "depth_encoding_unknown": {"exit": 1, "pairs": None, "known_defect": "the error says 'no depth image "
-                               "topic' and does not name the depth topic or `64FC1`"},
+    # Image topics the tool cannot decode are named with the reason in the discovery error.
+    "schema_encoding_unknown": {"exit": 1, "stderr": ["{file}", "xyzmsg"], "pairs": None},
+    "message_encoding_unknown": {"exit": 1, "stderr": ["{file}", "/camera/color/image_raw", "cbor"]},
+    "color_encoding_unknown": {"exit": 1, "pairs": None, "stderr": ["{file}", "/camera/color/image_raw", "yuv422"]},
+    "depth_encoding_unknown": {"exit": 1, "pairs": None, "stderr": ["{file}", "64FC1"]},
     "color_width_lie": {"pairs": 1}, "color_height_lie": {"pairs": 1},
     "depth_step_short": {"pairs": 2}, "depth_zero_size": {"pairs": 1}, "depth_huge": {"pairs": 2},
     "depth_nan_some": {"stderr": ["pose failures 0"]},

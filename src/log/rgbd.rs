@@ -70,6 +70,8 @@ pub struct TopicSummary {
     pub schema: String,
     /// Message encoding of the channel.
     pub message_encoding: String,
+    /// Schema encoding (`ros2msg`, `ros2idl`, ...; empty without a schema).
+    pub schema_encoding: String,
     /// Messages read.
     pub message_count: u64,
     /// First and last log time, nanoseconds.
@@ -207,6 +209,11 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
                 topic: channel.topic.clone(),
                 schema: schema_name.clone(),
                 message_encoding: channel.message_encoding.clone(),
+                schema_encoding: channel
+                    .schema
+                    .as_ref()
+                    .map(|s| s.encoding.clone())
+                    .unwrap_or_default(),
                 ..Default::default()
             });
         let index = entry.message_count;
@@ -215,7 +222,13 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
             None => (message.log_time, message.log_time),
             Some((a, b)) => (a.min(message.log_time), b.max(message.log_time)),
         });
-        let is_cdr = channel.message_encoding == "cdr";
+        // ROS 2 messages: CDR bodies of a ros2msg/ros2idl schema. Anything else is not
+        // decoded (and a discovery error names its encodings).
+        let schema_ok = channel
+            .schema
+            .as_ref()
+            .is_some_and(|s| s.encoding == "ros2msg" || s.encoding == "ros2idl");
+        let is_cdr = channel.message_encoding == "cdr" && schema_ok;
         let topic = channel.topic.as_str();
         // A message that does not decode is skipped and counted (the frame it carried
         // cannot pair); the run goes on and reports the loss.
@@ -523,7 +536,41 @@ impl LogScan {
                     (Some(c), None) => format!("the log has colour ({}) but no depth image topic (16UC1 or 32FC1); name one with --depth-topic", c.topic),
                     _ => "the log has no colour and no depth image topic; name them with --color-topic and --depth-topic".to_string(),
                 };
-                return Err(content(detail));
+                // Image topics that were found but cannot be used say why.
+                let unusable: Vec<String> = self
+                    .topics
+                    .iter()
+                    .filter(|t| is_image_schema(&t.schema))
+                    // rigidflow's own outputs and ground truth are images but not camera streams.
+                    .filter(|t| !t.topic.starts_with("/gt/") && !t.topic.starts_with("/rigidflow/"))
+                    .filter(|t| {
+                        t.image_kind != Some(ImageKind::Color)
+                            && t.image_kind != Some(ImageKind::Depth)
+                    })
+                    .map(|t| match (&t.image_encoding, t.message_encoding.as_str()) {
+                        _ if t.schema_encoding != "ros2msg" && t.schema_encoding != "ros2idl" => {
+                            format!(
+                                "{} has schema encoding `{}` (rigidflow reads ros2msg and ros2idl)",
+                                t.topic, t.schema_encoding
+                            )
+                        }
+                        (_, enc) if enc != "cdr" => {
+                            format!(
+                                "{} is in message encoding `{enc}` (rigidflow reads cdr)",
+                                t.topic
+                            )
+                        }
+                        (Some(e), _) => format!(
+                            "{} is in image encoding `{e}`, which rigidflow does not decode",
+                            t.topic
+                        ),
+                        (None, _) => format!("{} has no message that decodes", t.topic),
+                    })
+                    .collect();
+                if unusable.is_empty() {
+                    return Err(content(detail));
+                }
+                return Err(content(format!("{detail}; {}", unusable.join("; "))));
             }
         };
         // Camera info: the named one, the RealSense one, or the one sharing the longest
