@@ -204,10 +204,6 @@ def replace_all(b, old, new):
 
 # ---------------------------------------------------------------- cases
 
-DAMAGE_STOPS = ("a damaged chunk ends the read: the intact chunks after it, which the summary's chunk index "
-                "locates, are lost; it should be skipped (reported) and reading go on")
-MISLEADING = ("process's stream-discovery error comes from the part read before the damage (e.g. 'no depth "
-              "image topic'); it now names the damage as well, but the intact rest is still not read")
 ANY = {"min": 0}
 
 # Expectations judged after running the tool (see each case's `why`); `pairs` may be
@@ -216,12 +212,13 @@ JUDGED = {
     "trunc_at_1_of_3": {"pairs": 0}, "trunc_at_1_of_2": {"pairs": 1}, "trunc_at_2_of_3": {"pairs": 1},
     "trunc_inside_chunk_records": {"pairs": 3},
     "trunc_zstd_half": {"exit": 3, "stderr": ["{file}", "data loss"], "pairs": 1},
-    "flip_in_image_pixels": {"known_defect": DAMAGE_STOPS},
+    # A damaged chunk is reported and skipped; the chunk index leads on to the rest.
+    "flip_in_image_pixels": {"stderr": ["{file}", "data loss"]},
     "flip_inner_opcode": {"exit": 0, "stderr": [], "pairs": 2},
-    "flip_chunk_compression_len": {"pairs": 2, "known_defect": DAMAGE_STOPS},
-    "flip_chunk_index_offset": {"exit": [0, 3], "pairs": 3, "stderr": ["{file}"], "known_defect":
-                                "the summary CRC is not checked: a damaged chunk index sends the reader to a "
-                                "wrong offset, and " + MISLEADING},
+    "flip_chunk_compression_len": {"pairs": 2, "stderr": ["{file}", "data loss"]},
+    # The index entry points at a wrong offset: that chunk is reported and lost (its
+    # records are not looked for by a linear scan), the others are read.
+    "flip_chunk_index_offset": {"exit": 3, "pairs": 2, "stderr": ["{file}", "data loss"]},
     "flip_footer_summary_start": {"stderr": [], "exit": [0, 3], "pairs": 3},
     "flip_spread_0": {"exit": [1, 3], "pairs": ANY},
     "flip_spread_1": {"stderr": [], "exit": 0, "pairs": 3},
@@ -231,15 +228,14 @@ JUDGED = {
     "flip_spread_5": {"exit": 3, "pairs": ANY},
     "flip_spread_6": {"exit": 3, "pairs": ANY},
     "flip_spread_7": {"exit": [1, 3], "stderr": ["{file}", "damaged"], "pairs": ANY},
-    "crc_chunk_wrong": {"pairs": 2, "known_defect": DAMAGE_STOPS + "; and " + MISLEADING},
+    "crc_chunk_wrong": {"pairs": 2, "stderr": ["{file}", "CRC mismatch"]},
     "crc_data_end_wrong": {"stderr": [], "exit": [0, 3], "pairs": 3},
     "crc_summary_wrong": {"stderr": [], "exit": [0, 3], "pairs": 3},
     "crc_zstd_chunk_wrong": {"exit": 1, "pairs": None},
     "len_message_huge": {"exit": [1, 3], "stderr": ["{file}", "more than the chunk has left"], "pairs": ANY},
     "len_message_short": {"exit": [1, 3], "pairs": ANY},
     "len_chunk_huge": {"stderr": [], "exit": [0, 3], "pairs": 3},
-    "len_chunk_records_huge": {"exit": 3, "stderr": ["{file}", "damaged"], "pairs": 2,
-                               "known_defect": DAMAGE_STOPS + "; and " + MISLEADING},
+    "len_chunk_records_huge": {"exit": 3, "stderr": ["{file}", "damaged"], "pairs": 2},
     "len_zstd_uncompressed_huge": {"exit": 1, "stderr": ["{file}", "decompress"], "pairs": None},
     "len_zstd_uncompressed_small": {"exit": 1, "stderr": ["{file}", "decompress"], "pairs": None},
     "len_schema_name_huge": {"exit": 3, "stderr": ["{file}", "data loss"], "pairs": 3},

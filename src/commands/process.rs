@@ -110,8 +110,11 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                     outlet.publish(frame)?
                 }
                 Err(e @ LogError::Damaged { .. }) => {
-                    data_loss = Some(e.to_string());
-                    break;
+                    // Reported once at the end; frames on either side of the damage do
+                    // not pair with each other.
+                    source_bar.suspend(|| eprintln!("rigidflow: data loss: {e}"));
+                    data_loss.get_or_insert(e.to_string());
+                    outlet.skip();
                 }
                 Err(e) => {
                     // A frame that cannot be decoded breaks the chain of pairs; go on.
@@ -193,7 +196,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         return Ok(Outcome::DataLoss);
     }
     if let Some(why) = data_loss {
-        eprintln!("rigidflow: data loss: {why}; the output holds every pair before the damage");
+        eprintln!("rigidflow: data loss: {why}; the output holds every pair that could be read");
         return Ok(Outcome::DataLoss);
     }
     if skipped_frames > 0 || skipped_messages {

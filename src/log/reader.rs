@@ -275,8 +275,14 @@ impl MessageIter {
                     }
                 }
                 Err(detail) => {
+                    // The summary's chunk index locates the chunks after this one, so
+                    // reading goes on with them: the error is reported, the rest is kept.
                     let at = index.chunk_start_offset;
-                    return Some(Err(self.damaged(format!("chunk at byte {at}: {detail}"))));
+                    return Some(Err(LogError::Damaged {
+                        path: self.path.clone(),
+                        detail: format!("chunk at byte {at}: {detail}"),
+                        messages_read: self.messages_read,
+                    }));
                 }
             }
         }

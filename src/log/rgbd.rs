@@ -190,8 +190,10 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
         let message = match item {
             Ok(m) => m,
             Err(e) => {
-                damage = Some(e);
-                break;
+                // The first damage is the one reported; an indexed log goes on with the
+                // chunks after it (a linear scan ends here).
+                damage.get_or_insert(e);
+                continue;
             }
         };
         if ordinal.is_multiple_of(256) {
@@ -796,8 +798,8 @@ impl Iterator for RgbdReader<'_> {
                     self.finished_reading = true;
                 }
                 Some(Err(e)) => {
-                    self.finished_reading = true;
-                    // Pairs that can no longer complete are lost with the damage.
+                    // The scan skipped the same damaged chunk, so every pair it made is
+                    // still ahead; an indexed log reads on, a linear one ends here.
                     return Some(Err(e));
                 }
                 Some(Ok(message)) => {
