@@ -15,12 +15,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
+use super::process::edge;
 use super::Outcome;
 use crate::cli::{LiveArgs, TransportArg};
 use crate::frame::RgbdFrame;
 use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{LogError, LogReader, LogWriter, OutputCompression};
-use crate::pipeline::graph::{self, FrameOutlet, GraphConfig, PipelineError};
+use crate::pipeline::graph::{self, FrameOutlet, GraphConfig};
 use crate::pipeline::transport::{Received, Transport};
 use crate::pipeline::wire::PairMsg;
 
@@ -174,15 +175,11 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         if let Some(rec) = recorder.as_mut() {
             let frame0 = kept_frames.take(pair.stamp_ns);
             let latency = [("latency", latencies_ms.last().copied().unwrap_or(f64::NAN))];
-            rec.log_pair(&crate::viz::PairView {
-                pair_index: pair.pair_index,
-                stamp0_ns: pair.stamp_ns,
-                stamp1_ns: pair.stamp_next_ns,
-                frame0: frame0.as_ref(),
-                optical_flow: &pair.optical_flow,
-                result: &pair.result,
-                stage_ms: &latency,
-            })
+            rec.log_pair(&crate::viz::PairView::from_pair_msg(
+                &pair,
+                frame0.as_ref(),
+                &latency,
+            ))
             .map_err(edge)?;
         }
         Ok(())
@@ -283,8 +280,4 @@ impl Admission {
         self.chain_open = true;
         Ok(())
     }
-}
-
-fn edge(e: impl std::fmt::Display) -> PipelineError {
-    PipelineError::Edge(e.to_string())
 }

@@ -140,15 +140,11 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                     t.duration_since(last_pair_at).as_secs_f64() * 1e3,
                 ),
             ];
-            rec.log_pair(&crate::viz::PairView {
-                pair_index: pair.pair_index,
-                stamp0_ns: pair.stamp_ns,
-                stamp1_ns: pair.stamp_next_ns,
-                frame0: frame0.as_ref(),
-                optical_flow: &pair.optical_flow,
-                result: &pair.result,
-                stage_ms: &ms,
-            })
+            rec.log_pair(&crate::viz::PairView::from_pair_msg(
+                &pair,
+                frame0.as_ref(),
+                &ms,
+            ))
             .map_err(edge)?;
         }
         last_pair_at = t;
@@ -323,7 +319,8 @@ fn default_output(input: &Path) -> PathBuf {
     input.with_file_name(format!("{stem}.rigidflow.mcap"))
 }
 
-fn edge(e: impl std::fmt::Display) -> PipelineError {
+/// A source or sink failure as a pipeline error.
+pub(super) fn edge(e: impl std::fmt::Display) -> PipelineError {
     PipelineError::Edge(e.to_string())
 }
 

@@ -426,6 +426,20 @@ impl Rtn {
 #[cfg(test)]
 mod tests {
 
+    /// Largest absolute element difference of two tensors of one shape.
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
     /// The sub-pixel form of the decoder's transposed convolution equals candle's
     /// `conv_transpose2d` (to float rounding) on random weights and inputs.
     #[test]
@@ -446,28 +460,10 @@ mod tests {
             .unwrap();
         let gemm =
             conv2d_gemm(&x, &w.transpose(0, 1).unwrap().contiguous().unwrap(), 2, 1).unwrap();
-        let d2 = (direct - gemm)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d2 = max_abs_diff(&direct, &gemm);
         assert!(d2 < 1e-4, "im2col + GEMM differs from conv2d by {d2}");
         assert_eq!(fast.dims(), slow.dims());
-        let diff = (fast - slow)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let diff = max_abs_diff(&fast, &slow);
         assert!(diff < 1e-4, "max difference {diff}");
     }
 

@@ -41,6 +41,24 @@ pub struct PairView<'a> {
 }
 
 impl<'a> PairView<'a> {
+    /// The view of a pair as the graph's sink has it: the stage result, frame t when it
+    /// was kept for the recording, and wall-clock stage figures.
+    pub fn from_pair_msg(
+        msg: &'a crate::pipeline::wire::PairMsg,
+        frame0: Option<&'a RgbdFrame>,
+        stage_ms: &'a [(&'a str, f64)],
+    ) -> Self {
+        Self {
+            pair_index: msg.pair_index,
+            stamp0_ns: msg.stamp_ns,
+            stamp1_ns: msg.stamp_next_ns,
+            frame0,
+            optical_flow: &msg.optical_flow,
+            result: &msg.result,
+            stage_ms,
+        }
+    }
+
     /// The view of a pair as `process` has it: both frames, the flow and the result.
     pub fn new(
         pair_index: u64,
