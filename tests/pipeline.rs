@@ -28,18 +28,6 @@ fn synth(out: &Path, frames: &str, size: (&str, &str)) {
     assert_eq!(run.code, 0, "{}", run.stderr);
 }
 
-fn process(input: &Path, out: &Path, extra: &[&str]) -> Run {
-    let args = [
-        "process",
-        input.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-    ];
-    let run = rigidflow(&[&args[..], extra].concat());
-    assert_eq!(run.code, 0, "{}", run.stderr);
-    run
-}
-
 /// Default runs (iceoryx2, RTN, DIS) twice, `--transport local`, one worker thread, and
 /// one process per stage (`--processes`) give the same bytes; an independent reader finds every pair (5 frames → 4 pairs).
 #[test]
@@ -60,7 +48,7 @@ fn output_is_byte_identical_across_runs_transports_and_threads() {
     let mut outputs = Vec::new();
     for (name, extra) in &runs {
         let out = dir.path().join(format!("{name}.mcap"));
-        let run = process(&log, &out, extra);
+        let run = process_ok(&log, &out, extra);
         assert!(run.stderr.contains("dropped 0"), "{name}: {}", run.stderr);
         assert!(run.stdout.contains("4 pairs"), "{name}: {}", run.stdout);
         outputs.push((name, std::fs::read(&out).unwrap()));

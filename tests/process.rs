@@ -25,17 +25,6 @@ fn synth(out: &Path, preset: &str, seed: &str) {
     assert_eq!(run.code, 0, "{}", run.stderr);
 }
 
-fn process(input: &Path, out: &Path, extra: &[&str]) {
-    let args = [
-        "process",
-        input.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-    ];
-    let run = rigidflow(&[&args[..], extra].concat());
-    assert_eq!(run.code, 0, "{}", run.stderr);
-}
-
 fn eval(out: &Path, gt: &Path) -> serde_json::Value {
     let run = rigidflow(&[
         "eval",
@@ -67,7 +56,7 @@ fn oracle_mode_recovers_the_camera_motion() {
         let gt = dir.path().join(format!("{preset}.mcap"));
         let out = dir.path().join(format!("{preset}-out.mcap"));
         synth(&gt, preset, "21");
-        process(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
+        process_ok(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
         let r = eval(&out, &gt);
         let a = all(&r);
         assert_eq!(a["pairs"], 4);
@@ -94,8 +83,8 @@ fn baselines_behave_as_in_the_paper() {
     let gt = dir.path().join("high.mcap");
     synth(&gt, "high", "8");
     let (oracle, refine_only) = (dir.path().join("o.mcap"), dir.path().join("r.mcap"));
-    process(&gt, &oracle, &["--flow", "gt", "--rigidity", "gt"]);
-    process(&gt, &refine_only, &["--flow", "gt", "--rigidity", "none"]);
+    process_ok(&gt, &oracle, &["--flow", "gt", "--rigidity", "gt"]);
+    process_ok(&gt, &refine_only, &["--flow", "gt", "--rigidity", "none"]);
     let (o, r) = (eval(&oracle, &gt), eval(&refine_only, &gt));
     let (ot, rt) = (
         all(&o)["rpe_t_m"].as_f64().unwrap(),
@@ -111,12 +100,12 @@ fn baselines_behave_as_in_the_paper() {
     );
 
     let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
-    process(
+    process_ok(
         &gt,
         &a,
         &["--flow", "gt", "--pose", "ransac", "--rigidity", "none"],
     );
-    process(
+    process_ok(
         &gt,
         &b,
         &["--flow", "gt", "--pose", "ransac", "--rigidity", "none"],
@@ -136,7 +125,7 @@ fn output_topics_are_read_by_the_python_reader() {
     let gt = dir.path().join("m.mcap");
     let out = dir.path().join("out.mcap");
     synth(&gt, "mid", "2");
-    process(&gt, &out, &[]);
+    process_ok(&gt, &out, &[]);
     let py = dir.path().join("py");
     let summary = read_with_python(&out, &py);
     let expected = [
@@ -208,7 +197,7 @@ fn redwood_camera_motion_matches_the_trajectory() {
     let log = dir.path().join("rw.mcap");
     let out = dir.path().join("rw-out.mcap");
     import_ok("redwood", "redwood-static", &log, &[]);
-    process(&log, &out, &["--flow", "dis", "--rigidity", "none"]);
+    process_ok(&log, &out, &["--flow", "dis", "--rigidity", "none"]);
     let reader = LogReader::open(&log).unwrap();
     let poses = scan(&reader, |_| {}).unwrap().transforms;
     assert_eq!(poses.len(), 5);
@@ -245,7 +234,7 @@ fn oracle_ego_motion_flow_equals_the_true_flow_on_static_pixels() {
     let dir = tempfile::tempdir().unwrap();
     let (gt, out) = (dir.path().join("m.mcap"), dir.path().join("o.mcap"));
     synth(&gt, "mid", "31");
-    process(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
+    process_ok(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
     let gt_reader = LogReader::open(&gt).unwrap();
     let stamps: Vec<u64> = {
         let s = scan(&gt_reader, |_| {}).unwrap();

@@ -108,3 +108,16 @@ pub fn import_ok(format: &str, dataset: &str, out: &Path, extra: &[&str]) -> Run
     assert_eq!(run.code, 0, "import {format} {dataset}: {}", run.stderr);
     run
 }
+
+/// Runs `rigidflow process INPUT -o OUT EXTRA...` and fails the test unless it succeeds.
+pub fn process_ok(input: &Path, out: &Path, extra: &[&str]) -> Run {
+    let args = [
+        "process",
+        input.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    let run = rigidflow(&[&args[..], extra].concat());
+    assert_eq!(run.code, 0, "process {}: {}", input.display(), run.stderr);
+    run
+}
