@@ -45,32 +45,21 @@ fn train_then_process_with_the_model() {
     ]);
     assert_eq!(run.code, 0, "{}", run.stderr);
     let out = dir.path().join("o.mcap");
-    let run = rigidflow(&[
-        "process",
-        log.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--flow",
-        "gt",
-        "--rigidity",
-        "rtn",
-        "--model",
-        model.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    let run = process_ok(
+        &log,
+        &out,
+        &[
+            "--flow",
+            "gt",
+            "--rigidity",
+            "rtn",
+            "--model",
+            model.to_str().unwrap(),
+        ],
+    );
     assert!(run.stdout.contains(": 2 pairs"), "{}", run.stdout);
     // The shipped model (built into the binary) loads and runs too.
-    let run = rigidflow(&[
-        "process",
-        log.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--flow",
-        "gt",
-        "--rigidity",
-        "rtn",
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    process_ok(&log, &out, &["--flow", "gt", "--rigidity", "rtn"]);
     let bad = dir.path().join("bad.safetensors");
     std::fs::write(&bad, b"not a model").unwrap();
     let run = rigidflow(&[
@@ -114,14 +103,7 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
     assert_eq!(run.code, 0, "{}", run.stderr);
     let iou = |extra: &[&str], name: &str| -> f64 {
         let out = dir.path().join(format!("{name}.mcap"));
-        let args = [
-            "process",
-            log.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-        ];
-        let run = rigidflow(&[&args[..], extra].concat());
-        assert_eq!(run.code, 0, "{}", run.stderr);
+        process_ok(&log, &out, extra);
         let run = rigidflow(&[
             "eval",
             out.to_str().unwrap(),

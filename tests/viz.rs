@@ -222,16 +222,7 @@ fn view_writes_every_entity_for_every_pair() {
     let output = dir.path().join("out.mcap");
     let rrd = dir.path().join("r.rrd");
     synth(&input, "64", "48");
-    ok(&[
-        "process",
-        input.to_str().unwrap(),
-        "-o",
-        output.to_str().unwrap(),
-        "--flow",
-        "gt",
-        "--rigidity",
-        "gt",
-    ]);
+    process_ok(&input, &output, &["--flow", "gt", "--rigidity", "gt"]);
     let run = ok(&[
         "view",
         output.to_str().unwrap(),
@@ -414,16 +405,7 @@ fn view_defaults_to_an_rrd_beside_the_log_and_honours_scale_and_jpeg() {
     let input = dir.path().join("x.mcap");
     let output = dir.path().join("out.mcap");
     synth(&input, "64", "48");
-    ok(&[
-        "process",
-        input.to_str().unwrap(),
-        "-o",
-        output.to_str().unwrap(),
-        "--flow",
-        "gt",
-        "--rigidity",
-        "gt",
-    ]);
+    process_ok(&input, &output, &["--flow", "gt", "--rigidity", "gt"]);
     ok(&[
         "view",
         output.to_str().unwrap(),
@@ -479,16 +461,7 @@ fn view_names_what_is_wrong() {
     let output = dir.path().join("out.mcap");
     synth(&input, "64", "48");
     synth(&small, "32", "24");
-    ok(&[
-        "process",
-        input.to_str().unwrap(),
-        "-o",
-        output.to_str().unwrap(),
-        "--flow",
-        "gt",
-        "--rigidity",
-        "gt",
-    ]);
+    process_ok(&input, &output, &["--flow", "gt", "--rigidity", "gt"]);
 
     let rrd = dir.path().join("a.rrd");
     let run = rigidflow(&[
