@@ -7,6 +7,9 @@ mod support;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use rigidflow::camera::Se3;
+use rigidflow::frame::RgbdFrame;
+use rigidflow::motion::compose;
+use rigidflow::pipeline::pair::{estimate_pair, PairInputs, PoseConfig, VerifyConfig};
 use rigidflow::refine::gauss_newton::{solve_gated, Observation, SolverSettings};
 use rigidflow::refine::sampling::sample_correspondences;
 use rigidflow::refine::{refine_camera_motion, RefineConfig, RefineInput};
@@ -42,6 +45,61 @@ fn bench(c: &mut Criterion) {
     );
     c.bench_function("refine_camera_motion 640x480 (one core)", |b| {
         b.iter(|| pool.install(|| refine_camera_motion(&refine, &input, &Se3::identity())))
+    });
+    // The whole pose stage of `process` (issue 7's "time per stage"): refinement, the
+    // geometric rigidity check with its second refinement, and the motion fields.
+    let rgbd = |f: &rigidflow::synth::SynthFrame| RgbdFrame {
+        stamp_ns: f.stamp_ns,
+        seq: f.index as u64,
+        color: f.color.clone(),
+        depth_m: f.depth_m.clone(),
+        intrinsics: f.intrinsics,
+    };
+    let (r0, r1) = (rgbd(f0), rgbd(f1));
+    let pair = PairInputs {
+        frame0: &r0,
+        frame1: &r1,
+        forward_flow: &gt.optical_flow,
+        backward_flow: &gt.optical_flow_backward,
+        rigidity0: Some(&gt.rigidity),
+        rigidity1: Some(&gt.rigidity_backward),
+        init: Se3::identity(),
+    };
+    let pose_cfg = PoseConfig {
+        verify: Some(VerifyConfig::default()),
+        ..PoseConfig::default()
+    };
+    let runs = 20;
+    let c0 = support::process_cpu_s();
+    for _ in 0..runs {
+        std::hint::black_box(
+            pool.install(|| estimate_pair(&pose_cfg, &pair))
+                .expect("pair"),
+        );
+    }
+    eprintln!(
+        "pose stage 640×480 (refine, check, refine, compose): {:.1} ms CPU per pair (one core)",
+        (support::process_cpu_s() - c0) / runs as f64 * 1e3
+    );
+    let c0 = support::process_cpu_s();
+    for _ in 0..runs {
+        std::hint::black_box(pool.install(|| {
+            compose(
+                &f0.intrinsics,
+                &f0.depth_m,
+                &f1.depth_m,
+                &gt.optical_flow,
+                &Se3::identity(),
+            )
+            .expect("fields")
+        }));
+    }
+    eprintln!(
+        "  of which the motion fields (eqs. 3-5): {:.1} ms CPU per pair (one core)",
+        (support::process_cpu_s() - c0) / runs as f64 * 1e3
+    );
+    c.bench_function("pose stage 640x480 (one core)", |b| {
+        b.iter(|| pool.install(|| estimate_pair(&pose_cfg, &pair)))
     });
     // The solver alone on 10 000 sampled points (what "refinement of 10 000 points"
     // measures): Huber Gauss-Newton with the outlier gate, from identity, with the

@@ -87,33 +87,35 @@ pub fn encode_frame(
     let k = intrinsics.scaled(sx, sy);
     let plane = width * height;
     let mut data = vec![0f32; FRAME_CHANNELS * plane];
-    // Sub-samples per axis for the colour area average (1 when upsampling).
-    let nx = (1.0 / sx).ceil().max(1.0) as usize;
-    let ny = (1.0 / sy).ceil().max(1.0) as usize;
-    for y in 0..height {
+    // The colour area average of bilinear samples is separable: per network column (and
+    // row) a short list of source columns (rows) with weights. A vertical pass gives one
+    // row of column sums, a horizontal pass the network row.
+    let col_taps = area_taps(width, w0);
+    let row_taps = area_taps(height, h0);
+    let mut vertical = vec![[0f64; 3]; w0];
+    for (y, taps) in row_taps.iter().enumerate() {
+        vertical.fill([0.0; 3]);
+        for &(src_y, wy) in taps {
+            for (acc, px) in vertical.iter_mut().zip(color.row(src_y)) {
+                for ch in 0..3 {
+                    acc[ch] += wy * px[ch] as f64;
+                }
+            }
+        }
+        let depth_row = depth_m.row(nearest_source(y, sy, h0));
         for x in 0..width {
             let i = y * width + x;
             data[i] = ((x as f64 - k.cx) / k.fx) as f32;
             data[plane + i] = ((y as f64 - k.cy) / k.fy) as f32;
-            // Nearest source pixel of the network pixel's centre.
-            let src_x = ((x as f64 + 0.5) / sx).floor().clamp(0.0, (w0 - 1) as f64) as usize;
-            let src_y = ((y as f64 + 0.5) / sy).floor().clamp(0.0, (h0 - 1) as f64) as usize;
-            data[2 * plane + i] = encoded_inverse_depth(*depth_m.at(src_x, src_y));
+            data[2 * plane + i] = encoded_inverse_depth(depth_row[nearest_source(x, sx, w0)]);
             let mut rgb = [0f64; 3];
-            for j in 0..ny {
-                for i2 in 0..nx {
-                    // Source coordinates of the sub-sample centre (pixel-centre convention).
-                    let fx = (x as f64 + (i2 as f64 + 0.5) / nx as f64) / sx - 0.5;
-                    let fy = (y as f64 + (j as f64 + 0.5) / ny as f64) / sy - 0.5;
-                    let c = bilinear_rgb(color, fx, fy);
-                    for ch in 0..3 {
-                        rgb[ch] += c[ch];
-                    }
+            for &(src_x, wx) in &col_taps[x] {
+                for ch in 0..3 {
+                    rgb[ch] += wx * vertical[src_x][ch];
                 }
             }
-            let n = (nx * ny) as f64;
             for ch in 0..3 {
-                let v = (rgb[ch] / n / 255.0) as f32;
+                let v = (rgb[ch] / 255.0) as f32;
                 data[(3 + ch) * plane + i] = (v - RGB_MEAN[ch]) / RGB_STD[ch];
             }
         }
@@ -125,23 +127,37 @@ pub fn encode_frame(
     })
 }
 
-/// Bilinear colour sample at source coordinates (clamped to the image).
-fn bilinear_rgb(img: &ColorImage, x: f64, y: f64) -> [f64; 3] {
-    let x = x.clamp(0.0, (img.width - 1) as f64);
-    let y = y.clamp(0.0, (img.height - 1) as f64);
-    let x0 = x.floor() as usize;
-    let y0 = y.floor() as usize;
-    let x1 = (x0 + 1).min(img.width - 1);
-    let y1 = (y0 + 1).min(img.height - 1);
-    let ax = x - x0 as f64;
-    let ay = y - y0 as f64;
-    let mut out = [0f64; 3];
-    for (ch, o) in out.iter_mut().enumerate() {
-        let p = |xx: usize, yy: usize| img.at(xx, yy)[ch] as f64;
-        *o = (1.0 - ay) * ((1.0 - ax) * p(x0, y0) + ax * p(x1, y0))
-            + ay * ((1.0 - ax) * p(x0, y1) + ax * p(x1, y1));
-    }
-    out
+/// The source pixel (of `n0`) nearest the centre of network pixel `i` at scale `s`.
+fn nearest_source(i: usize, s: f64, n0: usize) -> usize {
+    ((i as f64 + 0.5) / s).floor().clamp(0.0, (n0 - 1) as f64) as usize
+}
+
+/// Per network pixel along one axis (`n` of them over `n0` source pixels), the source
+/// pixels and weights of the mean of `ceil(n0 / n)` bilinear samples spread evenly over
+/// its footprint (pixel-centre convention; one sample when upsampling). Weights sum to 1.
+fn area_taps(n: usize, n0: usize) -> Vec<Vec<(usize, f64)>> {
+    let s = n as f64 / n0 as f64;
+    let samples = (1.0 / s).ceil().max(1.0) as usize;
+    (0..n)
+        .map(|i| {
+            let mut taps: Vec<(usize, f64)> = Vec::with_capacity(samples + 1);
+            let mut add = |j: usize, w: f64| match taps.iter_mut().find(|t| t.0 == j) {
+                Some(t) => t.1 += w,
+                None => taps.push((j, w)),
+            };
+            for k in 0..samples {
+                let f = ((i as f64 + (k as f64 + 0.5) / samples as f64) / s - 0.5)
+                    .clamp(0.0, (n0 - 1) as f64);
+                let j0 = f.floor() as usize;
+                let a = f - j0 as f64;
+                add(j0, (1.0 - a) / samples as f64);
+                if a > 0.0 {
+                    add((j0 + 1).min(n0 - 1), a / samples as f64);
+                }
+            }
+            taps
+        })
+        .collect()
 }
 
 /// Concatenates encoded frames pairwise (`first`, `second`) into a `[B, 12, H, W]`
@@ -238,6 +254,66 @@ mod tests {
         assert!(e.data[16..24].iter().all(|&d| (d - 0.25).abs() < 1e-7));
         let r = (10.0 / 255.0 - RGB_MEAN[0]) / RGB_STD[0];
         assert!((e.data[24] - r).abs() < 1e-5);
+    }
+
+    /// The colour encoding written out directly: the mean of `nx × ny` bilinear samples
+    /// per network pixel, as the training code and the paper's resize define it.
+    fn direct_rgb(color: &ColorImage, x: usize, y: usize, width: usize, height: usize) -> [f64; 3] {
+        let (w0, h0) = (color.width, color.height);
+        let (sx, sy) = (width as f64 / w0 as f64, height as f64 / h0 as f64);
+        let nx = (1.0 / sx).ceil().max(1.0) as usize;
+        let ny = (1.0 / sy).ceil().max(1.0) as usize;
+        let mut rgb = [0f64; 3];
+        for j in 0..ny {
+            for i in 0..nx {
+                let fx = ((x as f64 + (i as f64 + 0.5) / nx as f64) / sx - 0.5)
+                    .clamp(0.0, (w0 - 1) as f64);
+                let fy = ((y as f64 + (j as f64 + 0.5) / ny as f64) / sy - 0.5)
+                    .clamp(0.0, (h0 - 1) as f64);
+                let (x0, y0) = (fx.floor() as usize, fy.floor() as usize);
+                let (x1, y1) = ((x0 + 1).min(w0 - 1), (y0 + 1).min(h0 - 1));
+                let (ax, ay) = (fx - x0 as f64, fy - y0 as f64);
+                for (ch, v) in rgb.iter_mut().enumerate() {
+                    let p = |xx: usize, yy: usize| color.at(xx, yy)[ch] as f64;
+                    *v += (1.0 - ay) * ((1.0 - ax) * p(x0, y0) + ax * p(x1, y0))
+                        + ay * ((1.0 - ax) * p(x0, y1) + ax * p(x1, y1));
+                }
+            }
+        }
+        rgb.map(|v| v / (nx * ny) as f64)
+    }
+
+    #[test]
+    fn separable_resize_equals_the_mean_of_bilinear_samples() {
+        // Proves the fast separable colour resize computes the definition (the mean of
+        // bilinear samples over each network pixel's footprint) for an integer ratio
+        // (640→128), a fractional one (50→16) and upsampling (10→16), to 1e-4 of a
+        // normalised unit (0.005 of a grey level).
+        let k = Intrinsics::new(100.0, 100.0, 20.0, 15.0);
+        for (w0, h0, w, h) in [(640, 480, 128, 96), (50, 37, 16, 12), (10, 6, 16, 12)] {
+            let mut color = Plane::filled(w0, h0, [0u8; 3]);
+            for y in 0..h0 {
+                for x in 0..w0 {
+                    *color.at_mut(x, y) = [
+                        (x * 37 % 251) as u8,
+                        (y * 53 % 241) as u8,
+                        ((x * y) % 239) as u8,
+                    ];
+                }
+            }
+            let depth = Plane::filled(w0, h0, 2.0f32);
+            let e = encode_frame(&color, &depth, &k, w, h).unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let rgb = direct_rgb(&color, x, y, w, h);
+                    for ch in 0..3 {
+                        let want = ((rgb[ch] / 255.0) as f32 - RGB_MEAN[ch]) / RGB_STD[ch];
+                        let got = e.data[(3 + ch) * w * h + y * w + x];
+                        assert!((got - want).abs() < 1e-4, "{w0}->{w} ({x},{y}) ch {ch}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -22,6 +22,7 @@ pub mod augment;
 pub mod checkpoint;
 pub mod device;
 pub mod encode;
+pub mod engine;
 pub mod euler;
 pub mod model;
 pub mod network;

@@ -13,7 +13,8 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 
-use super::encode::{encode_frame, stack_pairs};
+use super::encode::{encode_frame, stack_pairs, EncodedFrame};
+use super::engine::InferenceEngine;
 use super::euler::pose_from_vector;
 use super::network::Rtn;
 use super::{RtnConfig, RtnError, RIGID_CLASS};
@@ -37,12 +38,21 @@ pub struct RtnOutput {
 /// A trained RTN ready for inference.
 pub struct RtnModel {
     net: Rtn,
+    /// The CPU inference form of `net` (its parameters rearranged once); `None` when the
+    /// network lives on a GPU, where candle runs it.
+    engine: Option<InferenceEngine>,
 }
 
 impl RtnModel {
-    /// Wraps a network.
-    pub fn new(net: Rtn) -> Self {
-        Self { net }
+    /// Wraps a network (a snapshot of its parameters for CPU inference: a network
+    /// trained further afterwards needs a new model).
+    pub fn new(net: Rtn) -> Result<Self, RtnError> {
+        let engine = if net.device().is_cpu() {
+            Some(InferenceEngine::new(net.config(), &net.tensors()?)?)
+        } else {
+            None
+        };
+        Ok(Self { net, engine })
     }
 
     /// The network.
@@ -57,7 +67,7 @@ impl RtnModel {
 
     /// The model with its network on `device` (inference there; CPU by default).
     pub fn to_device(self, device: &Device) -> Result<Self, RtnError> {
-        Ok(Self::new(self.net.to_device(device)?))
+        Self::new(self.net.to_device(device)?)
     }
 
     /// Reads a model file written by [`RtnModel::save`].
@@ -86,7 +96,7 @@ impl RtnModel {
             input_height: *h as usize,
         };
         let named: BTreeMap<String, Tensor> = tensors.into_iter().collect();
-        Ok(Self::new(Rtn::from_tensors(config, named)?))
+        Self::new(Rtn::from_tensors(config, named)?)
     }
 
     /// Writes the model as safetensors (parameters, running statistics, shape).
@@ -125,19 +135,21 @@ impl RtnModel {
         let (nw, nh) = (c.input_width, c.input_height);
         let e0 = encode_frame(&frame0.color, &frame0.depth_m, &frame0.intrinsics, nw, nh)?;
         let e1 = encode_frame(&frame1.color, &frame1.depth_m, &frame1.intrinsics, nw, nh)?;
-        // Batch of two: row 0 is t → t+1, row 1 is t+1 → t.
-        let input = stack_pairs(&[(&e0, &e1), (&e1, &e0)])?.to_device(&self.net.device())?;
-        let (pose, logits) = self.net.forward(&input, false)?;
-        let pose: Vec<Vec<f32>> = pose.to_vec2()?;
-        let Some([tx, ty, tz, a, b, g]) = pose.first().and_then(|v| v.get(..6)) else {
-            return Err(RtnError::InvalidModel("pose output is not 6 values".into()));
+        let (pose, margin) = match &self.engine {
+            Some(engine) => {
+                // Both directions at once on the CPU: t → t+1 and t+1 → t.
+                let forward = [e0.data.as_slice(), &e1.data].concat();
+                let backward = [e1.data.as_slice(), &e0.data].concat();
+                let (f, b) = rayon::join(
+                    || engine.run(&forward, nw, nh),
+                    || engine.run(&backward, nw, nh),
+                );
+                let (f, b) = (f?, b?);
+                (f.pose, [f.margin, b.margin].concat())
+            }
+            None => self.infer_candle(&e0, &e1)?,
         };
-        let cam1_from_cam0 = pose_from_vector(&[tx, ty, tz, a, b, g].map(|&v| v as f64));
-        let full = logits
-            .first()
-            .ok_or_else(|| RtnError::InvalidModel("no rigidity output".into()))?;
-        let margin = (full.narrow(1, RIGID_CLASS, 1)? - full.narrow(1, 1 - RIGID_CLASS, 1)?)?;
-        let margin: Vec<f32> = margin.flatten_all()?.to_vec1()?;
+        let cam1_from_cam0 = pose_from_vector(&pose.map(|v| v as f64));
         let plane = nw * nh;
         Ok(RtnOutput {
             cam1_from_cam0,
@@ -147,26 +159,53 @@ impl RtnModel {
     }
 }
 
+impl RtnModel {
+    /// Both directions as one candle batch of two (row 0 is t → t+1, row 1 is t+1 → t):
+    /// the forward pose and the two margins, concatenated.
+    fn infer_candle(
+        &self,
+        e0: &EncodedFrame,
+        e1: &EncodedFrame,
+    ) -> Result<([f32; 6], Vec<f32>), RtnError> {
+        let input = stack_pairs(&[(e0, e1), (e1, e0)])?.to_device(&self.net.device())?;
+        let (pose, logits) = self.net.forward(&input, false)?;
+        let pose: Vec<Vec<f32>> = pose.to_vec2()?;
+        let Some(&[tx, ty, tz, a, b, g]) = pose.first().and_then(|v| v.get(..6)) else {
+            return Err(RtnError::InvalidModel("pose output is not 6 values".into()));
+        };
+        let full = logits
+            .first()
+            .ok_or_else(|| RtnError::InvalidModel("no rigidity output".into()))?;
+        let margin = (full.narrow(1, RIGID_CLASS, 1)? - full.narrow(1, 1 - RIGID_CLASS, 1)?)?;
+        Ok(([tx, ty, tz, a, b, g], margin.flatten_all()?.to_vec1()?))
+    }
+}
+
 /// Thresholds a `nw × nh` logit margin bilinearly resampled to `w × h` (pixel-centre
 /// convention): 255 where the rigid class wins.
 fn resample_mask(margin: &[f32], nw: usize, nh: usize, w: usize, h: usize) -> Mask {
-    let sx = nw as f64 / w as f64;
-    let sy = nh as f64 / h as f64;
+    // Source coordinate of an output pixel centre: (lower index, upper index, weight).
+    let taps = |n_out: usize, n_in: usize| -> Vec<(usize, usize, f32)> {
+        let s = n_in as f64 / n_out as f64;
+        (0..n_out)
+            .map(|i| {
+                let f = ((i as f64 + 0.5) * s - 0.5).clamp(0.0, (n_in - 1) as f64);
+                let i0 = f.floor() as usize;
+                (i0, (i0 + 1).min(n_in - 1), (f - i0 as f64) as f32)
+            })
+            .collect()
+    };
+    let cols = taps(w, nw);
     let mut out = Plane::filled(w, h, 0u8);
-    for y in 0..h {
-        let fy = ((y as f64 + 0.5) * sy - 0.5).clamp(0.0, (nh - 1) as f64);
-        let y0 = fy.floor() as usize;
-        let y1 = (y0 + 1).min(nh - 1);
-        let ay = (fy - y0 as f64) as f32;
-        for x in 0..w {
-            let fx = ((x as f64 + 0.5) * sx - 0.5).clamp(0.0, (nw - 1) as f64);
-            let x0 = fx.floor() as usize;
-            let x1 = (x0 + 1).min(nw - 1);
-            let ax = (fx - x0 as f64) as f32;
-            let m = |xx: usize, yy: usize| margin[yy * nw + xx];
-            let v = (1.0 - ay) * ((1.0 - ax) * m(x0, y0) + ax * m(x1, y0))
-                + ay * ((1.0 - ax) * m(x0, y1) + ax * m(x1, y1));
-            *out.at_mut(x, y) = if v > 0.0 { 255 } else { 0 };
+    for (y, (y0, y1, ay)) in taps(h, nh).into_iter().enumerate() {
+        let (r0, r1) = (
+            &margin[y0 * nw..(y0 + 1) * nw],
+            &margin[y1 * nw..(y1 + 1) * nw],
+        );
+        for (o, &(x0, x1, ax)) in out.data[y * w..(y + 1) * w].iter_mut().zip(&cols) {
+            let v = (1.0 - ay) * ((1.0 - ax) * r0[x0] + ax * r0[x1])
+                + ay * ((1.0 - ax) * r1[x0] + ax * r1[x1]);
+            *o = if v > 0.0 { 255 } else { 0 };
         }
     }
     out
@@ -204,7 +243,7 @@ mod tests {
             input_width: 64,
             input_height: 64,
         };
-        let model = RtnModel::new(Rtn::new(cfg, 9).unwrap());
+        let model = RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap();
         let dir = std::env::temp_dir().join(format!("rtn-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("m.safetensors");

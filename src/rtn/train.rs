@@ -635,7 +635,7 @@ pub fn train_with(
         let report = evaluate(&net, &validation, cfg.steps)?;
         observe(TrainEvent::Validated(&report));
     }
-    Ok(RtnModel::new(net.to_device(&Device::Cpu)?))
+    RtnModel::new(net.to_device(&Device::Cpu)?)
 }
 
 #[cfg(test)]
