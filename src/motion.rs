@@ -103,18 +103,17 @@ pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
     if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
         return None;
     }
-    let (fx, fy) = (x.floor(), y.floor());
+    // x, y ≥ −0.5 here, so floor is truncation (or −1 in [−0.5, 0)) and rounding to the
+    // nearest pixel is truncation of x + 0.5; both without a libm call.
+    let floor = |v: f64| if v >= 0.0 { v as usize as f64 } else { -1.0 };
+    let (fx, fy) = (floor(x), floor(y));
     if fx >= 0.0 && fy >= 0.0 && fx + 1.0 <= (w - 1) as f64 && fy + 1.0 <= (h - 1) as f64 {
-        let (x0, y0) = (fx as usize, fy as usize);
-        let d = [
-            *depth_m.at(x0, y0),
-            *depth_m.at(x0 + 1, y0),
-            *depth_m.at(x0, y0 + 1),
-            *depth_m.at(x0 + 1, y0 + 1),
-        ];
+        let i = fy as usize * w + fx as usize;
+        let data = &depth_m.data;
+        let d = [data[i], data[i + 1], data[i + w], data[i + w + 1]];
         if d.iter().all(|&v| valid_depth(v)) {
-            let lo = d.iter().copied().fold(f32::INFINITY, f32::min) as f64;
-            let hi = d.iter().copied().fold(0.0f32, f32::max) as f64;
+            let lo = d[0].min(d[1]).min(d[2].min(d[3])) as f64;
+            let hi = d[0].max(d[1]).max(d[2].max(d[3])) as f64;
             if hi <= lo * DEPTH_DISCONTINUITY_RATIO {
                 let (ax, ay) = (x - fx, y - fy);
                 let inv = |v: f32| 1.0 / v as f64;
@@ -124,9 +123,9 @@ pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
             }
         }
     }
-    let xn = (x.round().max(0.0) as usize).min(w - 1);
-    let yn = (y.round().max(0.0) as usize).min(h - 1);
-    let d = *depth_m.at(xn, yn);
+    let xn = ((x + 0.5) as usize).min(w - 1);
+    let yn = ((y + 0.5) as usize).min(h - 1);
+    let d = depth_m.data[yn * w + xn];
     valid_depth(d).then_some(d as f64)
 }
 
@@ -278,14 +277,106 @@ pub fn compose(
     optical_flow: &FlowField,
     cam1_from_cam0: &Se3,
 ) -> Result<MotionFields, MotionError> {
-    let scene_flow_m = scene_flow(intrinsics, depth0_m, depth1_m, optical_flow, cam1_from_cam0)?;
-    let ego_motion_flow = ego_motion_flow(intrinsics, depth0_m, cam1_from_cam0)?;
-    let projected_scene_flow = projected_scene_flow(optical_flow, &ego_motion_flow)?;
+    check_intrinsics(intrinsics)?;
+    let (w, h) = (depth0_m.width, depth0_m.height);
+    check_size("frame-t depth", depth0_m, (w, h))?;
+    check_size("frame-(t+1) depth", depth1_m, (w, h))?;
+    check_size("optical flow", optical_flow, (w, h))?;
+    let mut ego_motion_flow = FlowField::filled(w, h, [f32::NAN; 2]);
+    let mut projected_scene_flow = FlowField::filled(w, h, [f32::NAN; 2]);
+    let mut scene_flow_m = SceneFlowField::filled(w, h, [f32::NAN; 3]);
+    if w == 0 {
+        return Ok(MotionFields {
+            ego_motion_flow,
+            projected_scene_flow,
+            scene_flow_m,
+        });
+    }
+    // One pass over the pixels for the three fields, with the motions as matrices and
+    // the back-projection's per-column factor computed once.
+    let forward = RigidMap::new(cam1_from_cam0);
+    let backward = RigidMap::new(&cam1_from_cam0.inverse());
+    let k = intrinsics;
+    let column: Vec<f64> = (0..w).map(|x| (x as f64 - k.cx) / k.fx).collect();
+    ego_motion_flow
+        .data
+        .par_chunks_mut(w)
+        .zip(projected_scene_flow.data.par_chunks_mut(w))
+        .zip(scene_flow_m.data.par_chunks_mut(w))
+        .enumerate()
+        .for_each(|(y, ((ego_row, psf_row), sf_row))| {
+            let row = (y as f64 - k.cy) / k.fy;
+            let depth_row = depth0_m.row(y);
+            let flow_row = optical_flow.row(y);
+            for x in 0..w {
+                let d0 = depth_row[x];
+                if !valid_depth(d0) {
+                    continue;
+                }
+                let z0 = d0 as f64;
+                let p0 = [column[x] * z0, row * z0, z0];
+                // Eq. 4: π(C1 x₀) − u₀.
+                let q = forward.apply(p0);
+                let [du, dv] = flow_row[x];
+                if q[2] > 0.0 {
+                    let ego = [
+                        (k.fx * q[0] / q[2] + k.cx - x as f64) as f32,
+                        (k.fy * q[1] / q[2] + k.cy - y as f64) as f32,
+                    ];
+                    ego_row[x] = ego;
+                    // Eq. 5 (NaN flow stays NaN).
+                    psf_row[x] = [du - ego[0], dv - ego[1]];
+                }
+                // Eq. 3: C1⁻¹ π⁻¹(u₀ + δu, z₁) − x₀.
+                if !(du.is_finite() && dv.is_finite()) {
+                    continue;
+                }
+                let (u1, v1) = (x as f64 + du as f64, y as f64 + dv as f64);
+                let Some(z1) = sample_depth_m(depth1_m, u1, v1) else {
+                    continue;
+                };
+                let p1 = k.unproject(u1, v1, z1);
+                let p1_in_cam0 = backward.apply([p1.x, p1.y, p1.z]);
+                sf_row[x] = [
+                    (p1_in_cam0[0] - p0[0]) as f32,
+                    (p1_in_cam0[1] - p0[1]) as f32,
+                    (p1_in_cam0[2] - p0[2]) as f32,
+                ];
+            }
+        });
     Ok(MotionFields {
         ego_motion_flow,
         projected_scene_flow,
         scene_flow_m,
     })
+}
+
+/// A rigid motion as a rotation matrix and a translation (cheaper per point than the
+/// quaternion form when applied to every pixel).
+struct RigidMap {
+    rotation: [[f64; 3]; 3],
+    translation: [f64; 3],
+}
+
+impl RigidMap {
+    fn new(motion: &Se3) -> Self {
+        let r = motion.rotation.to_rotation_matrix();
+        let t = motion.translation.vector;
+        Self {
+            rotation: [0, 1, 2].map(|i| [0, 1, 2].map(|j| r[(i, j)])),
+            translation: [t.x, t.y, t.z],
+        }
+    }
+
+    #[inline]
+    fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        let (r, t) = (&self.rotation, &self.translation);
+        [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + t[2],
+        ]
+    }
 }
 
 #[cfg(test)]
@@ -403,6 +494,50 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 4000, "{checked}");
+    }
+
+    #[test]
+    fn the_fused_pass_equals_the_three_fields_computed_apart() {
+        // Proves `compose` (one pass, matrices) is eqs. 3-5 as the per-field functions
+        // (quaternions) compute them, NaN for NaN, to 1e-5 px / 1e-6 m, on a scene with a
+        // moving panel, invalid depth and flow leaving the image.
+        let motion = Se3::new(
+            Vector3::new(0.12, -0.05, 0.08),
+            Vector3::new(0.0, 0.05, 0.0),
+        );
+        let scene = Scene::room(96, 72, (0.75, 0.65), motion);
+        let (f0, f1) = (scene.render(0), scene.render(1));
+        let mut depth0 = f0.depth.clone();
+        *depth0.at_mut(10, 10) = 0.0;
+        *depth0.at_mut(11, 10) = f32::NAN;
+        let k = scene.intrinsics;
+        let c1 = scene.cam1_from_cam0;
+        let m = compose(&k, &depth0, &f1.depth, &f0.flow, &c1).unwrap();
+        let ego = ego_motion_flow(&k, &depth0, &c1).unwrap();
+        let psf = projected_scene_flow(&f0.flow, &ego).unwrap();
+        let sf = scene_flow(&k, &depth0, &f1.depth, &f0.flow, &c1).unwrap();
+        let same = |a: f32, b: f32, tol: f32| (a.is_nan() && b.is_nan()) || (a - b).abs() <= tol;
+        for i in 0..ego.len() {
+            for c in 0..2 {
+                assert!(
+                    same(m.ego_motion_flow.data[i][c], ego.data[i][c], 1e-5),
+                    "ego {i}"
+                );
+                assert!(same(
+                    m.projected_scene_flow.data[i][c],
+                    psf.data[i][c],
+                    1e-5
+                ));
+            }
+            for c in 0..3 {
+                assert!(
+                    same(m.scene_flow_m.data[i][c], sf.data[i][c], 1e-6),
+                    "sf {i}"
+                );
+            }
+        }
+        assert!(m.ego_motion_flow.at(10, 10)[0].is_nan());
+        assert!(m.scene_flow_m.at(11, 10)[0].is_nan());
     }
 
     #[test]

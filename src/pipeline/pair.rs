@@ -155,8 +155,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         refine_input.rigidity1 = None;
         result = run(&refine_input);
     }
-    // The mask the refinement ends with, when the geometric check changed it.
-    let mut verified: Option<Mask> = None;
+    // The mask the refinement ends with, when the geometric check changed it, and the
+    // motion fields of the final pose (composed here, where the check needs them).
+    let mut verified: Option<(Mask, MotionFields)> = None;
     if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None) = (
         &result,
         inputs.rigidity0,
@@ -178,18 +179,20 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         // The checked mask already says which flow targets move with the camera; frame
         // t+1's unchecked mask would veto the pixels the check gave back.
         second.rigidity1 = None;
+        // Same flows, same forward-backward occlusion.
+        second.occlusion = Some(&first.occlusion);
         // A second solve that fails keeps the first (its error is not the pair's).
         if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0) {
             // The output mask: the same check, stricter, against the final motion.
-            let ego = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &r.cam1_from_cam0)
-                .map_err(|e| PairError::Inputs(e.to_string()))?;
-            verified = Some(verify_rigidity(
+            let fields = compose(inputs, &r.cam1_from_cam0)?;
+            let mask = verify_rigidity(
                 mask0,
                 inputs.forward_flow,
-                &ego,
+                &fields.ego_motion_flow,
                 verify.output_rigid_below_px,
                 verify.moving_above_px,
-            ));
+            );
+            verified = Some((mask, fields));
             result = Ok(r);
         }
     }
@@ -212,17 +215,15 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             }
             Err(e) => return Err(PairError::Inputs(e.to_string())),
         };
-    let motion = motion::compose(
-        &f0.intrinsics,
-        &f0.depth_m,
-        &inputs.frame1.depth_m,
-        inputs.forward_flow,
-        &cam1_from_cam0,
-    )
-    .map_err(|e| PairError::Inputs(e.to_string()))?;
-    let rigidity = match verified.or_else(|| inputs.rigidity0.cloned()) {
-        Some(m) => m,
-        None => Mask::filled(f0.color.width, f0.color.height, 255),
+    let (rigidity, motion) = match verified {
+        Some((mask, fields)) => (mask, fields),
+        None => (
+            inputs
+                .rigidity0
+                .cloned()
+                .unwrap_or_else(|| Mask::filled(f0.color.width, f0.color.height, 255)),
+            compose(inputs, &cam1_from_cam0)?,
+        ),
     };
     Ok(PairResult {
         cam1_from_cam0,
@@ -235,6 +236,18 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         refined,
         failure,
     })
+}
+
+/// The motion fields (eqs. 3-5) of a pair under a camera motion.
+fn compose(inputs: &PairInputs, cam1_from_cam0: &Se3) -> Result<MotionFields, PairError> {
+    motion::compose(
+        &inputs.frame0.intrinsics,
+        &inputs.frame0.depth_m,
+        &inputs.frame1.depth_m,
+        inputs.forward_flow,
+        cam1_from_cam0,
+    )
+    .map_err(|e| PairError::Inputs(e.to_string()))
 }
 
 /// The rigidity of frame t checked against a camera motion: where the optical flow
@@ -256,7 +269,9 @@ pub fn verify_rigidity(
         .zip(&optical_flow.data)
         .zip(&ego_motion_flow.data);
     for ((rigid, flow), ego) in pixels {
-        let residual_px = (flow[0] - ego[0]).hypot(flow[1] - ego[1]);
+        let (ex, ey) = (flow[0] - ego[0], flow[1] - ego[1]);
+        // Flow differences are far from overflow; sqrt is much cheaper than hypot.
+        let residual_px = (ex * ex + ey * ey).sqrt();
         if !residual_px.is_finite() {
             continue;
         }

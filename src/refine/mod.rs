@@ -139,6 +139,10 @@ pub struct RefineInput<'a> {
     pub rigidity0: Option<&'a Mask>,
     /// Rigidity of frame t+1, checked at the flow target when given.
     pub rigidity1: Option<&'a Mask>,
+    /// The forward-backward occlusion of frame t (255 = inconsistent) when already
+    /// known, e.g. [`RefineResult::occlusion`] of an earlier refinement of the same flows;
+    /// `None` computes it from the flows.
+    pub occlusion: Option<&'a Mask>,
 }
 
 impl<'a> RefineInput<'a> {
@@ -157,6 +161,7 @@ impl<'a> RefineInput<'a> {
             backward_flow,
             rigidity0: None,
             rigidity1: None,
+            occlusion: None,
         }
     }
 
@@ -176,6 +181,9 @@ impl<'a> RefineInput<'a> {
         }
         if let Some(m) = self.rigidity1 {
             check_size("frame-(t+1) rigidity", m, expected)?;
+        }
+        if let Some(m) = self.occlusion {
+            check_size("occlusion", m, expected)?;
         }
         Ok(())
     }

@@ -49,11 +49,14 @@ pub fn sample_correspondences(
 ) -> Samples {
     let (w, h) = (input.depth0_m.width, input.depth0_m.height);
     let k = &input.intrinsics;
-    let occlusion = occlusion_mask(
-        input.forward_flow,
-        input.backward_flow,
-        cfg.consistency_threshold_px,
-    );
+    let occlusion = match input.occlusion {
+        Some(m) => m.clone(),
+        None => occlusion_mask(
+            input.forward_flow,
+            input.backward_flow,
+            cfg.consistency_threshold_px,
+        ),
+    };
     let masks = CleanedMasks::new(
         input.rigidity0,
         input.rigidity1,
@@ -103,9 +106,15 @@ pub fn sample_correspondences(
         }
     }
     let candidates = found.len();
-    // Stable sort: equal depths keep raster order, so the cap is deterministic.
-    found.sort_by(|a, b| a.p0.z.total_cmp(&b.p0.z));
-    found.truncate(cfg.max_points);
+    // By depth, equal depths in raster order (the order found), so the cap is
+    // deterministic: sorting small (depth, index) keys moves less than the records.
+    let mut order: Vec<(f64, usize)> = found.iter().map(|c| c.p0.z).zip(0..).collect();
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let found: Vec<Correspondence> = order
+        .iter()
+        .take(cfg.max_points)
+        .map(|&(_, i)| found[i])
+        .collect();
     Samples {
         correspondences: found,
         candidates,
