@@ -127,6 +127,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         Ok(())
     };
     let mut last_pair_at = Instant::now();
+    let mut pairs_written = 0u64;
     let sink = |pair: PairMsg| {
         notes.observe(&pair, &bar);
         let t = Instant::now();
@@ -148,6 +149,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             .map_err(edge)?;
         }
         last_pair_at = t;
+        pairs_written += 1;
         bar.inc(1);
         Ok(())
     };
@@ -169,12 +171,26 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     bar.finish_and_clear();
     let report = match result {
         Ok(r) => r,
-        Err(e) => {
+        Err(e) if pairs_written == 0 => {
             writer.abandon();
             if let Some(rec) = recorder {
                 rec.abandon();
             }
             return Err(e).with_context(|| format!("processing {}", input.display()));
+        }
+        Err(e) => {
+            // A stage died or failed mid-run: keep what was finished (a valid, indexed
+            // log of those pairs) and say that the rest is missing.
+            writer.finish()?;
+            if let Some(rec) = recorder {
+                rec.finish()?;
+            }
+            eprintln!("rigidflow: error: processing {}: {e}", input.display());
+            eprintln!(
+                "rigidflow: data loss: the output holds the {pairs_written} pairs finished before the failure; the rest of the input was not processed"
+            );
+            println!("wrote {}: {pairs_written} pairs", output.display());
+            return Ok(Outcome::DataLoss);
         }
     };
     writer.finish()?;
@@ -254,6 +270,19 @@ where
         source,
         sink,
     );
+    // On a failure, the stage killed by a signal (or else the first that exited with
+    // an error) is the cause; the others' errors are its echoes.
+    let cause = result.as_ref().err().and_then(|_| {
+        use std::os::unix::process::ExitStatusExt;
+        let ended: Vec<(&str, std::process::ExitStatus)> = children
+            .iter_mut()
+            .filter_map(|(name, child)| Some((*name, child.try_wait().ok()??)))
+            .collect();
+        let killed = ended.iter().find(|(_, s)| s.signal().is_some());
+        killed
+            .or_else(|| ended.iter().find(|(_, s)| !s.success()))
+            .map(|(name, status)| format!("the {name} stage process ended early ({status})"))
+    });
     let mut failures = Vec::new();
     for (name, mut child) in children {
         if result.is_err() {
@@ -269,7 +298,10 @@ where
             Err(e) => failures.push(format!("waiting for the {name} stage process: {e}")),
         }
     }
-    let sink_report = result?;
+    let sink_report = match (result, cause) {
+        (Err(e), Some(cause)) => return Err(edge(format!("{cause}; then: {e}"))),
+        (result, _) => result?,
+    };
     if !failures.is_empty() {
         return Err(edge(failures.join("; ")));
     }

@@ -216,19 +216,19 @@ pub fn run_rigidity_stage(
 
 /// The next item of a subscriber, or `None` at the end of its stream.
 fn next<M: super::wire::Wire>(sub: &mut dyn Subscriber<M>) -> Result<Option<M>, PipelineError> {
-    next_or_idle(sub, || Ok(()))
+    next_or_idle(sub, || Ok::<(), PipelineError>(()))
 }
 
 /// [`next`], calling `idle` whenever a poll interval passes without a message.
-fn next_or_idle<M: super::wire::Wire>(
+fn next_or_idle<M: super::wire::Wire, E: Into<PipelineError>>(
     sub: &mut dyn Subscriber<M>,
-    mut idle: impl FnMut() -> Result<(), TransportError>,
+    mut idle: impl FnMut() -> Result<(), E>,
 ) -> Result<Option<M>, PipelineError> {
     loop {
         match sub.recv(POLL)? {
             Received::Item(m) => return Ok(Some(m)),
             Received::End => return Ok(None),
-            Received::Timeout => idle()?,
+            Received::Timeout => idle().map_err(Into::into)?,
         }
     }
 }
@@ -250,7 +250,7 @@ pub fn run_pose_stage(
     rigidities.connect()?;
     // While it waits for a flow, keep the late-read inputs connected (a publisher in
     // another process may appear at any time).
-    while let Some(flow) = next_or_idle(flows, || {
+    while let Some(flow) = next_or_idle(flows, || -> Result<(), TransportError> {
         frames.connect()?;
         rigidities.connect()
     })? {
@@ -335,13 +335,14 @@ where
 fn sink_loop<K>(
     pairs: &mut dyn Subscriber<PairMsg>,
     sink: &mut K,
+    idle: &mut dyn FnMut() -> Result<(), PipelineError>,
 ) -> (StageReport, Result<(), PipelineError>)
 where
     K: FnMut(PairMsg) -> Result<(), PipelineError>,
 {
     let mut report = StageReport::default();
     let result = (|| -> Result<(), PipelineError> {
-        while let Some(pair) = next(pairs)? {
+        while let Some(pair) = next_or_idle(pairs, &mut *idle)? {
             let started = Instant::now();
             sink(pair)?;
             report.busy_s += started.elapsed().as_secs_f64();
@@ -457,7 +458,7 @@ where
             });
         let source_t = spawn_source(scope, frames_out, stop, failed, source);
         // The sink on this thread.
-        let (sink_report, sink_result) = sink_loop(pairs.as_mut(), &mut sink);
+        let (sink_report, sink_result) = sink_loop(pairs.as_mut(), &mut sink, &mut || Ok(()));
         if sink_result.is_err() {
             failed.store(true, Ordering::SeqCst);
         }
@@ -588,7 +589,8 @@ pub fn run_one_stage(
 /// The source and the sink of a run whose stages are other processes: publishes the
 /// frames once every stage is connected (the pairs publisher exists only after the pose
 /// stage connected its inputs, which exist only after theirs), and gets the pairs in
-/// order. `alive` is polled while waiting, so a child that died at start-up is reported.
+/// order. `alive` is polled while waiting (at start-up and between pairs), so a child
+/// that dies is reported within a poll interval.
 pub fn run_edges<S, K>(
     transport: &Transport,
     cfg: &GraphConfig,
@@ -618,7 +620,9 @@ where
     let failed = AtomicBool::new(false);
     std::thread::scope(|scope| {
         let source_t = spawn_source(scope, frames_out, stop, &failed, source);
-        let (report, sink_result) = sink_loop(pairs.as_mut(), &mut sink);
+        // A stage process that dies is noticed while the sink waits, not only when the
+        // pairs stop (its peers may be blocked on it and never end their streams).
+        let (report, sink_result) = sink_loop(pairs.as_mut(), &mut sink, alive);
         if sink_result.is_err() {
             failed.store(true, Ordering::SeqCst);
         }

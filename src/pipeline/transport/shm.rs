@@ -120,14 +120,21 @@ impl HubInner {
 }
 
 impl Drop for HubInner {
-    /// Gives the subscribers of finished publishers up to [`LINGER`] to take their last
-    /// samples and go (a subscriber that had not yet connected would lose them).
+    /// Gives the live subscribers of finished publishers up to [`LINGER`] to take their
+    /// last samples and go (a subscriber that had not yet connected would lose them).
     fn drop(&mut self) {
         let lingering = std::mem::take(self.lingering.get_mut().unwrap_or_else(|e| e.into_inner()));
         let start = Instant::now();
         for l in lingering {
+            let mut polls = 0u32;
             while l.service.dynamic_config().number_of_subscribers() > 0 && start.elapsed() < LINGER
             {
+                // A subscriber in a killed process stays registered until its node is
+                // cleaned up: wait for live subscribers only.
+                if polls.is_multiple_of(10) && has_dead_node(&l.service) {
+                    cleanup_service(&l.service);
+                }
+                polls += 1;
                 std::thread::sleep(Duration::from_millis(1));
             }
             drop(l.port);
