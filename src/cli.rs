@@ -31,6 +31,12 @@ pub struct Cli {
     /// What to do; without one, the built-in sample is inspected.
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// Largest record, decompressed chunk or decoded image a log may make rigidflow
+    /// allocate, MiB: a damaged or hostile file that declares more is refused with an
+    /// error naming it, instead of exhausting memory.
+    #[arg(long, global = true, value_name = "MIB", default_value_t = 1024,
+          value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    pub max_message_mb: u64,
 }
 
 /// The commands.

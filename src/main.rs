@@ -9,6 +9,7 @@ use rigidflow::commands::{self, Outcome};
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    rigidflow::log::set_max_record_bytes((cli.max_message_mb << 20) as usize);
     // iceoryx2 reports a missing config file as a warning on every start; its defaults
     // are what rigidflow wants, so keep only real errors on stderr.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);

@@ -314,3 +314,50 @@ fn malformed_corpus_outcomes() {
         failures.join("\n")
     );
 }
+
+/// `--max-message-mb`: chunks that declare more than the limit are refused before any
+/// allocation, each with an error naming the file, the chunk and the limit, and the run
+/// ends with data loss (exit 3) instead of allocating what the file asks for.
+#[test]
+fn records_above_the_allocation_limit_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("in.mcap");
+    let log_s = log.to_str().unwrap();
+    let synth = rigidflow(&[
+        "synth", "--frames", "6", "--width", "160", "--height", "120", "-o", log_s,
+    ]);
+    assert_eq!(synth.code, 0, "{}", synth.stderr);
+    let out = dir.path().join("out.mcap");
+    let run = rigidflow(&[
+        "process",
+        log_s,
+        "-o",
+        out.to_str().unwrap(),
+        "--rigidity",
+        "none",
+        "--max-message-mb",
+        "1",
+    ]);
+    assert!(!run.stderr.contains("panicked"), "{}", run.stderr);
+    assert!(
+        run.code == 3 || run.code == 1,
+        "exit {}: {}",
+        run.code,
+        run.stderr
+    );
+    assert!(
+        run.stderr.contains(log_s)
+            && run.stderr.contains("outside 9..=1048576")
+            && run.stderr.contains("--max-message-mb"),
+        "{}",
+        run.stderr
+    );
+    // The default limit reads the same log in full.
+    let ok = rigidflow(&["inspect", log_s]);
+    assert_eq!(ok.code, 0, "{}", ok.stderr);
+    // A limit of 0 is a usage error.
+    assert_eq!(
+        rigidflow(&["--max-message-mb", "0", "inspect", log_s]).code,
+        2
+    );
+}

@@ -243,6 +243,8 @@ where
             .arg("--input")
             .arg(input)
             .args(pipeline.to_cli_args())
+            .arg("--max-message-mb")
+            .arg((crate::log::max_record_bytes() >> 20).max(1).to_string())
             .stdin(std::process::Stdio::null())
             .spawn()
             .map_err(|e| edge(format!("starting the {name} stage process: {e}")))?;

@@ -203,6 +203,7 @@ fn decode_compressed(
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_SIDE_PX);
     limits.max_image_height = Some(MAX_SIDE_PX);
+    limits.max_alloc = Some(super::reader::max_record_bytes() as u64);
     reader.limits(limits);
     reader.decode().map_err(|e| ImageDecodeError::Compressed {
         format: msg.format.to_string(),

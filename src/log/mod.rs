@@ -13,7 +13,7 @@ pub mod writer;
 
 use std::path::PathBuf;
 
-pub use reader::{LogReader, MessageIter, ReadMode};
+pub use reader::{max_record_bytes, set_max_record_bytes, LogReader, MessageIter, ReadMode};
 pub use rgbd::{RgbdOptions, RgbdReader, RgbdStreams};
 pub use writer::{LogWriter, OutputCompression};
 

@@ -10,7 +10,7 @@ use std::borrow::Cow;
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 
 use mcap::records::{ChunkIndex, Record};
@@ -21,6 +21,22 @@ use super::LogError;
 
 /// Default cap on one record (or decompressed chunk) that reading will allocate for.
 pub const DEFAULT_MAX_RECORD_BYTES: usize = 1 << 30;
+
+/// The process-wide cap [`LogReader::open`] and image decoding use (the CLI's
+/// `--max-message-mb`); [`DEFAULT_MAX_RECORD_BYTES`] until set.
+static MAX_RECORD_BYTES: AtomicUsize = AtomicUsize::new(DEFAULT_MAX_RECORD_BYTES);
+
+/// Sets the largest record, decompressed chunk or decoded image that reading a log may
+/// allocate, bytes, for every reader opened afterwards: a file that declares more is
+/// refused with an error instead of exhausting memory.
+pub fn set_max_record_bytes(bytes: usize) {
+    MAX_RECORD_BYTES.store(bytes.max(1), Ordering::Relaxed);
+}
+
+/// The cap set by [`set_max_record_bytes`], bytes.
+pub fn max_record_bytes() -> usize {
+    MAX_RECORD_BYTES.load(Ordering::Relaxed)
+}
 
 /// How a log is being read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,9 +57,10 @@ pub struct LogReader {
 }
 
 impl LogReader {
-    /// Opens `path`, checks the MCAP magic and tries to read the summary.
+    /// Opens `path`, checks the MCAP magic and tries to read the summary; records are
+    /// capped at [`max_record_bytes`].
     pub fn open(path: &Path) -> Result<Self, LogError> {
-        Self::open_with_limit(path, DEFAULT_MAX_RECORD_BYTES)
+        Self::open_with_limit(path, max_record_bytes())
     }
 
     /// Like [`LogReader::open`], refusing any record larger than `max_record_bytes`.
@@ -300,7 +317,7 @@ fn read_chunk(
     let too_big = |n: u64| n > max_record_bytes as u64;
     if index.chunk_length < 9 || too_big(index.chunk_length) || too_big(index.uncompressed_size) {
         return Err(format!(
-            "index declares a chunk of {} bytes ({} uncompressed), outside 9..={max_record_bytes}",
+            "index declares a chunk of {} bytes ({} uncompressed), outside 9..={max_record_bytes} (the limit is set with --max-message-mb)",
             index.chunk_length, index.uncompressed_size
         ));
     }
