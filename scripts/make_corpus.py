@@ -144,6 +144,27 @@ class Chunk:
                 p += 9 + u64(b, p + 1)
 
 
+def zstd_inner_record_huge(zbase, zch):
+    """`zbase` with the first record inside its zstd chunk claiming 2^62 bytes."""
+    import zstandard
+    b = bytearray(zbase)
+    comp = bytes(b[zch.records_at:zch.records_at + zch.records_len])
+    records = bytearray(zstandard.ZstdDecompressor().decompress(comp, max_output_size=1 << 30))
+    struct.pack_into("<Q", records, 1, 1 << 62)
+    for level in range(1, 20):
+        packed = zstandard.ZstdCompressor(level=level).compress(bytes(records))
+        pad = len(comp) - len(packed) - 8
+        if pad >= 0:
+            # A skippable frame (magic 0x184D2A50, then its length) fills the rest.
+            packed += struct.pack("<II", 0x184D2A50, pad) + bytes(pad)
+            break
+    else:
+        raise SystemExit("the patched zstd chunk does not fit its old length")
+    b[zch.records_at:zch.records_at + zch.records_len] = packed
+    struct.pack_into("<I", b, zch.crc_at, 0)  # no uncompressed CRC: only the length lies
+    return fix_crcs(b)
+
+
 def chunks(b):
     return [Chunk(b, off) for off, op, _ in top_records(b) if op == OP_CHUNK]
 
@@ -238,6 +259,7 @@ JUDGED = {
     "len_chunk_records_huge": {"exit": 3, "stderr": ["{file}", "damaged"], "pairs": 2},
     "len_zstd_uncompressed_huge": {"exit": 1, "stderr": ["{file}", "decompress"], "pairs": None},
     "len_zstd_uncompressed_small": {"exit": 1, "stderr": ["{file}", "decompress"], "pairs": None},
+    "len_zstd_inner_record_huge": {"exit": 1, "stderr": ["{file}", "more than the chunk has left"], "pairs": None},
     "len_schema_name_huge": {"exit": 3, "stderr": ["{file}", "data loss"], "pairs": 3},
     "count_statistics_lie": {"stderr": [], "exit": 0, "stdout": ["messages: 16 "], "pairs": None},
     "len_summary_start_past_end": {"stderr": [], "exit": [0, 3], "pairs": 3},
@@ -426,6 +448,12 @@ def main():
     b = bytearray(zbase)
     struct.pack_into("<Q", b, zch.usize_at, 100)
     case("len_zstd_uncompressed_small", b, "SEE", ["{file}"], "SEE", "a zstd chunk claims 100 bytes uncompressed")
+    # Found by tests/fuzz.rs (mcap_log): a record inside a zstd chunk that claims 2^62
+    # bytes made mcap's chunk reader reserve that much (abort). The patched records are
+    # recompressed and padded to the chunk's compressed length with a skippable frame,
+    # so only the inner length lies.
+    case("len_zstd_inner_record_huge", zstd_inner_record_huge(zbase, zch), "SEE",
+         ["{file}"], "SEE", "a message record inside a zstd chunk claims 2^62 bytes")
     b = bytearray(base)
     sch = [off for off, op, _ in recs if op == OP_SCHEMA][0]
     struct.pack_into("<I", b, sch + 9 + 2, 0xFFFFFFF0)  # schema name length

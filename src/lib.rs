@@ -8,6 +8,7 @@ pub mod commands;
 pub mod eval;
 pub mod flow;
 pub mod frame;
+pub mod fuzzing;
 pub mod import;
 pub mod log;
 pub mod motion;

@@ -342,80 +342,101 @@ fn read_chunk(
             format!("a message refers to channel {id}, which the summary does not define")
         })
     };
-    if header.compression.is_empty() {
-        // Uncompressed chunk: check its CRC and take the messages straight out of the
-        // record bytes (one copy per message instead of three).
-        if header.uncompressed_size != data.len() as u64 {
+    // The records, decompressed here with the output bounded by the declared size (which
+    // is checked against the limit first): mcap's chunk reader reserves whatever length a
+    // record inside the chunk declares.
+    if header.uncompressed_size > max_record_bytes as u64 {
+        return Err(format!(
+            "chunk declares {} bytes decompressed, above the limit of {max_record_bytes} (set with --max-message-mb)",
+            header.uncompressed_size
+        ));
+    }
+    let records: Cow<[u8]> = if header.compression.is_empty() {
+        data
+    } else {
+        Cow::Owned(decompress_chunk(
+            &header.compression,
+            &data,
+            header.uncompressed_size as usize,
+        )?)
+    };
+    if header.uncompressed_size != records.len() as u64 {
+        return Err(format!(
+            "chunk declares {} record bytes but holds {}",
+            header.uncompressed_size,
+            records.len()
+        ));
+    }
+    if header.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(&records);
+        if crc != header.uncompressed_crc {
             return Err(format!(
-                "chunk declares {} record bytes but holds {}",
-                header.uncompressed_size,
-                data.len()
+                "chunk CRC mismatch (expected {:08X}, got {crc:08X})",
+                header.uncompressed_crc
             ));
         }
-        if header.uncompressed_crc != 0 {
-            let crc = crc32fast::hash(&data);
-            if crc != header.uncompressed_crc {
-                return Err(format!(
-                    "chunk CRC mismatch (expected {:08X}, got {crc:08X})",
-                    header.uncompressed_crc
-                ));
-            }
-        }
-        let mut rest: &[u8] = &data;
-        while !rest.is_empty() {
-            let (op, len) = match rest {
-                [op, l @ ..] if l.len() >= 8 => {
-                    let mut b = [0u8; 8];
-                    b.copy_from_slice(&l[..8]);
-                    (*op, u64::from_le_bytes(b))
-                }
-                _ => return Err("the chunk ends inside a record header".to_string()),
-            };
-            let Some(len) = usize::try_from(len).ok().filter(|&l| l <= rest.len() - 9) else {
-                return Err(format!(
-                    "a record declares {len} bytes, more than the chunk has left"
-                ));
-            };
-            let body = &rest[9..9 + len];
-            rest = &rest[9 + len..];
-            if op != mcap::records::op::MESSAGE {
-                continue;
-            }
-            if let Record::Message { header, data } =
-                mcap::parse_record(op, body).map_err(|e| e.to_string())?
-            {
-                messages.push(Message {
-                    channel: channel_of(header.channel_id)?,
-                    sequence: header.sequence,
-                    log_time: header.log_time,
-                    publish_time: header.publish_time,
-                    data: Cow::Owned(data.into_owned()),
-                });
-            }
-        }
-        return Ok((messages, index.chunk_length));
     }
-    for item in mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())? {
-        match item.map_err(|e| e.to_string())? {
-            Record::Message { header, data } => {
-                let channel = channels.get(&header.channel_id).cloned().ok_or_else(|| {
-                    format!(
-                        "a message refers to channel {}, which the summary does not define",
-                        header.channel_id
-                    )
-                })?;
-                messages.push(Message {
-                    channel,
-                    sequence: header.sequence,
-                    log_time: header.log_time,
-                    publish_time: header.publish_time,
-                    data: Cow::Owned(data.into_owned()),
-                });
+    // Take the messages straight out of the record bytes (one copy per message).
+    let mut rest: &[u8] = &records;
+    while !rest.is_empty() {
+        let (op, len) = match rest {
+            [op, l @ ..] if l.len() >= 8 => {
+                let mut b = [0u8; 8];
+                b.copy_from_slice(&l[..8]);
+                (*op, u64::from_le_bytes(b))
             }
-            _ => continue,
+            _ => return Err("the chunk ends inside a record header".to_string()),
+        };
+        let Some(len) = usize::try_from(len).ok().filter(|&l| l <= rest.len() - 9) else {
+            return Err(format!(
+                "a record declares {len} bytes, more than the chunk has left"
+            ));
+        };
+        let body = &rest[9..9 + len];
+        rest = &rest[9 + len..];
+        if op != mcap::records::op::MESSAGE {
+            continue;
+        }
+        if let Record::Message { header, data } =
+            mcap::parse_record(op, body).map_err(|e| e.to_string())?
+        {
+            messages.push(Message {
+                channel: channel_of(header.channel_id)?,
+                sequence: header.sequence,
+                log_time: header.log_time,
+                publish_time: header.publish_time,
+                data: Cow::Owned(data.into_owned()),
+            });
         }
     }
     Ok((messages, index.chunk_length))
+}
+
+/// A compressed chunk's records, at most `size` bytes (the chunk's declared uncompressed
+/// size, already checked against the limit): more or less is an error of the caller's.
+fn decompress_chunk(compression: &str, data: &[u8], size: usize) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let mut out = Vec::with_capacity(size);
+    let bound = size as u64 + 1;
+    let result = match compression {
+        "zstd" => {
+            zstd::stream::read::Decoder::new(data).and_then(|d| d.take(bound).read_to_end(&mut out))
+        }
+        "lz4" => lz4::Decoder::new(data).and_then(|d| d.take(bound).read_to_end(&mut out)),
+        other => return Err(format!("unsupported chunk compression {other:?}")),
+    };
+    result.map_err(|e| format!("cannot decompress the {compression} chunk: {e}"))?;
+    if out.len() != size {
+        let found = if out.len() > size {
+            format!("more than {size}")
+        } else {
+            out.len().to_string()
+        };
+        return Err(format!(
+            "the {compression} chunk decompresses to {found} bytes, not the {size} it declares"
+        ));
+    }
+    Ok(out)
 }
 
 impl Iterator for MessageIter {
