@@ -1,6 +1,6 @@
 //! The stage graph end to end (issue 7): the output MCAP is byte-identical across runs,
 //! transports (iceoryx2 shared memory vs in-process) and thread counts, every pair is
-//! there, and SIGINT in the middle of a run leaves a valid, indexed MCAP with every pair
+//! there, and SIGINT or SIGTERM in the middle of a run leaves a valid, indexed MCAP with every pair
 //! finished before the signal (exit 3).
 
 mod common;
@@ -69,14 +69,21 @@ fn output_is_byte_identical_across_runs_transports_and_threads() {
     }
 }
 
-/// SIGINT after a few pairs: exit 3, and the output is a complete MCAP (summary and chunk
-/// index present) whose pairs are the ones finished, numbered 0..n without a gap.
+/// SIGINT (and SIGTERM) after a few pairs: exit 3, and the output is a complete MCAP
+/// (summary and chunk index present) whose pairs are the ones finished, numbered 0..n
+/// without a gap.
 #[test]
 fn sigint_mid_run_leaves_a_valid_indexed_mcap() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("long.mcap");
     synth(&log, "120", ("320", "240"));
-    let out = dir.path().join("out.mcap");
+    for signal in ["INT", "TERM"] {
+        interrupt_mid_run(&log, dir.path(), signal);
+    }
+}
+
+fn interrupt_mid_run(log: &Path, dir: &Path, signal: &str) {
+    let out = dir.join(format!("out-{signal}.mcap"));
     let child = Command::new(env!("CARGO_BIN_EXE_rigidflow"))
         .args([
             "process",
@@ -91,22 +98,22 @@ fn sigint_mid_run_leaves_a_valid_indexed_mcap() {
     // Let it get going (the RTN model loads first), then interrupt.
     std::thread::sleep(Duration::from_secs(4));
     let kill = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([&format!("-{signal}"), &child.id().to_string()])
         .status()
-        .expect("kill -INT");
+        .expect("kill");
     assert!(kill.success());
     let started = Instant::now();
     let result = child.wait_with_output().expect("wait for rigidflow");
     let stderr = String::from_utf8_lossy(&result.stderr);
     assert!(
         started.elapsed() < Duration::from_secs(30),
-        "took {:?} to stop after SIGINT",
+        "took {:?} to stop after SIG{signal}",
         started.elapsed()
     );
     assert_eq!(result.status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("interrupted"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
-    let summary = read_with_python(&out, &dir.path().join("py"));
+    let summary = read_with_python(&out, &dir.join(format!("py-{signal}")));
     assert!(
         summary["summary"]["chunk_indexes"].as_u64().unwrap_or(0) > 0,
         "no index: {}",

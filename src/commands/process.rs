@@ -258,7 +258,7 @@ where
         for (name, child) in children.iter_mut() {
             if let Ok(Some(status)) = child.try_wait() {
                 return Err(edge(format!(
-                    "the {name} stage process exited early ({status})"
+                    "the {name} stage process ended early ({status})"
                 )));
             }
         }
@@ -283,7 +283,12 @@ where
         let killed = ended.iter().find(|(_, s)| s.signal().is_some());
         killed
             .or_else(|| ended.iter().find(|(_, s)| !s.success()))
-            .map(|(name, status)| format!("the {name} stage process ended early ({status})"))
+            .map(|(name, status)| {
+                (
+                    *name,
+                    format!("the {name} stage process ended early ({status})"),
+                )
+            })
     });
     let mut failures = Vec::new();
     for (name, mut child) in children {
@@ -301,7 +306,12 @@ where
         }
     }
     let sink_report = match (result, cause) {
-        (Err(e), Some(cause)) => return Err(edge(format!("{cause}; then: {e}"))),
+        // Unless the error already names that stage (`alive` saw it first).
+        (Err(e), Some((name, cause)))
+            if !e.to_string().contains(&format!("the {name} stage process")) =>
+        {
+            return Err(edge(format!("{cause}; then: {e}")))
+        }
         (result, _) => result?,
     };
     if !failures.is_empty() {
