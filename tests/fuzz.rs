@@ -25,20 +25,12 @@ fn seeds(target: &str, work: &Path) -> Vec<Vec<u8>> {
     match target {
         "mcap_log" => {
             let log = work.join("seed.mcap");
-            let run = rigidflow(&[
-                "synth",
-                "--frames",
-                "3",
-                "--width",
-                "64",
-                "--height",
-                "48",
-                "--compression",
-                "none",
-                "-o",
-                log.to_str().unwrap(),
-            ]);
-            assert_eq!(run.code, 0, "{}", run.stderr);
+            synth_ok(
+                &log,
+                ("mid", "0", "3"),
+                ("64", "48"),
+                &["--compression", "none"],
+            );
             vec![sample, read(log)]
         }
         "cdr_messages" => {

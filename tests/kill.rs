@@ -25,25 +25,6 @@ fn shm_entries() -> BTreeSet<String> {
         .unwrap_or_default()
 }
 
-fn synth(out: &Path, frames: &str) {
-    let run = rigidflow(&[
-        "synth",
-        "--preset",
-        "mid",
-        "--seed",
-        "3",
-        "--frames",
-        frames,
-        "--width",
-        "160",
-        "--height",
-        "120",
-        "-o",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
-}
-
 /// Starts `process --processes`, kills `stage` with SIGKILL once the output holds a few
 /// pairs; returns (exit code, stderr, seconds from the kill to the exit).
 fn kill_stage_mid_run(log: &Path, out: &Path, stage: &str) -> (Option<i32>, String, f64) {
@@ -106,7 +87,7 @@ fn kill_stage_mid_run(log: &Path, out: &Path, stage: &str) -> (Option<i32>, Stri
 fn a_killed_stage_process_is_reported_fast_and_the_finished_pairs_are_kept() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("long.mcap");
-    synth(&log, "400");
+    synth_ok(&log, ("mid", "3", "400"), ("160", "120"), &[]);
     let before = shm_entries();
     for stage in ["flow", "rigidity", "pose"] {
         let out = dir.path().join(format!("killed-{stage}.mcap"));
@@ -144,7 +125,7 @@ fn a_killed_stage_process_is_reported_fast_and_the_finished_pairs_are_kept() {
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
     // The next run starts cleanly and finishes.
     let short = dir.path().join("short.mcap");
-    synth(&short, "4");
+    synth_ok(&short, ("mid", "3", "4"), ("160", "120"), &[]);
     let run = process_ok(&short, &dir.path().join("after.mcap"), &["--processes"]);
     assert!(run.stdout.contains("3 pairs"), "{}", run.stdout);
 }

@@ -9,32 +9,13 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn synth(out: &Path, frames: &str, size: (&str, &str)) {
-    let run = rigidflow(&[
-        "synth",
-        "--preset",
-        "high",
-        "--seed",
-        "41",
-        "--frames",
-        frames,
-        "--width",
-        size.0,
-        "--height",
-        size.1,
-        "-o",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
-}
-
 /// Default runs (iceoryx2, RTN, DIS) twice, `--transport local`, one worker thread, and
 /// one process per stage (`--processes`) give the same bytes; an independent reader finds every pair (5 frames → 4 pairs).
 #[test]
 fn output_is_byte_identical_across_runs_transports_and_threads() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("in.mcap");
-    synth(&log, "5", ("160", "120"));
+    synth_ok(&log, ("high", "41", "5"), ("160", "120"), &[]);
     let runs = [
         ("default-1", vec![]),
         ("default-2", vec![]),
@@ -76,7 +57,7 @@ fn output_is_byte_identical_across_runs_transports_and_threads() {
 fn sigint_mid_run_leaves_a_valid_indexed_mcap() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("long.mcap");
-    synth(&log, "120", ("320", "240"));
+    synth_ok(&log, ("high", "41", "120"), ("320", "240"), &[]);
     for signal in ["INT", "TERM"] {
         interrupt_mid_run(&log, dir.path(), signal);
     }
@@ -140,7 +121,7 @@ fn interrupt_mid_run(log: &Path, dir: &Path, signal: &str) {
 fn live_replay_records_what_it_reports() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("in.mcap");
-    synth(&log, "8", ("160", "120"));
+    synth_ok(&log, ("high", "41", "8"), ("160", "120"), &[]);
     for attempt in 0..2 {
         let out = dir.path().join(format!("live{attempt}.mcap"));
         let run = rigidflow(&[

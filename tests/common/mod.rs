@@ -121,3 +121,31 @@ pub fn process_ok(input: &Path, out: &Path, extra: &[&str]) -> Run {
     assert_eq!(run.code, 0, "process {}: {}", input.display(), run.stderr);
     run
 }
+
+/// Runs `rigidflow synth --preset PRESET --seed SEED --frames FRAMES --width W --height H
+/// -o OUT EXTRA...` and fails the test unless it succeeds.
+pub fn synth_ok(
+    out: &Path,
+    (preset, seed, frames): (&str, &str, &str),
+    (width, height): (&str, &str),
+    extra: &[&str],
+) -> Run {
+    let args = [
+        "synth",
+        "--preset",
+        preset,
+        "--seed",
+        seed,
+        "--frames",
+        frames,
+        "--width",
+        width,
+        "--height",
+        height,
+        "-o",
+        out.to_str().unwrap(),
+    ];
+    let run = rigidflow(&[&args[..], extra].concat());
+    assert_eq!(run.code, 0, "synth: {}", run.stderr);
+    run
+}
