@@ -150,6 +150,21 @@ fn live_replay_records_what_it_reports() {
             .unwrap();
         assert!(pairs >= 1 && line.contains("of 7 pairs"), "{line}");
         assert!(line.contains("latency p50"), "{line}");
+        // Every possible pair is accounted for: processed, or not formed while the
+        // pipeline was busy, or lost between stages, or skipped.
+        let count_before = |what: &str| -> usize {
+            let head = line.split(what).next().unwrap();
+            head.rsplit(|c: char| !c.is_ascii_digit())
+                .find(|w| !w.is_empty())
+                .unwrap()
+                .parse()
+                .unwrap()
+        };
+        let accounted = pairs
+            + count_before(" pairs not formed")
+            + count_before(" samples lost")
+            + count_before(" pairs skipped");
+        assert_eq!(accounted, 7, "{line}");
         let summary = read_with_python(&out, &dir.path().join(format!("py{attempt}")));
         assert_eq!(
             py_messages(&summary, "/rigidflow/stats").len(),

@@ -214,9 +214,10 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     };
     let possible = frames_in.saturating_sub(1);
     println!(
-        "live: {} of {possible} pairs in {elapsed:.1} s ({:.1} pairs/s); {} frames dropped at the door (pipeline busy), {} samples lost between stages, {} pairs skipped; latency p50 {:.1} ms, p99 {:.1} ms",
+        "live: {} of {possible} pairs in {elapsed:.1} s ({:.1} pairs/s); {} pairs not formed while the pipeline was busy ({} frames dropped at the door), {} samples lost between stages, {} pairs skipped; latency p50 {:.1} ms, p99 {:.1} ms",
         report.sink.pairs,
         report.sink.pairs as f64 / elapsed.max(1e-9),
+        admission.pairs_not_formed,
         admission.dropped,
         report.dropped(),
         report.flow.skipped + report.rigidity.skipped + report.pose.skipped,
@@ -248,6 +249,9 @@ struct Admission {
     chain_open: bool,
     /// Frames that never entered the graph.
     dropped: u64,
+    /// Pairs that could not form because a frame waited or was dropped (each wait breaks
+    /// the pair before it, each drop the pair it would have started).
+    pairs_not_formed: u64,
 }
 
 impl Admission {
@@ -262,6 +266,9 @@ impl Admission {
         if busy {
             if self.pending.replace(frame).is_some() {
                 self.dropped += 1;
+                self.pairs_not_formed += 1;
+            } else if self.chain_open {
+                self.pairs_not_formed += 1;
             }
             self.chain_open = false;
             return Ok(());
