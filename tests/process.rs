@@ -7,22 +7,7 @@ use common::*;
 use std::path::Path;
 
 fn synth(out: &Path, preset: &str, seed: &str) {
-    let run = rigidflow(&[
-        "synth",
-        "--preset",
-        preset,
-        "--seed",
-        seed,
-        "--frames",
-        "5",
-        "--width",
-        "160",
-        "--height",
-        "120",
-        "-o",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    synth_ok(out, (preset, seed, "5"), ("160", "120"), &[]);
 }
 
 fn eval(out: &Path, gt: &Path) -> serde_json::Value {

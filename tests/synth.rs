@@ -11,23 +11,7 @@ use rigidflow::log::rgbd::{scan, RgbdReader};
 use rigidflow::log::{topics, LogReader, RgbdOptions};
 
 fn synth(out: &Path, preset: &str, seed: &str, frames: &str, extra: &[&str]) {
-    let args = [
-        "synth",
-        "--preset",
-        preset,
-        "--seed",
-        seed,
-        "--frames",
-        frames,
-        "--width",
-        "160",
-        "--height",
-        "120",
-        "-o",
-        out.to_str().unwrap(),
-    ];
-    let run = rigidflow(&[&args[..], extra].concat());
-    assert_eq!(run.code, 0, "{}", run.stderr);
+    synth_ok(out, (preset, seed, frames), ("160", "120"), extra);
 }
 
 /// Static visible pixels: the ground-truth flow equals the reprojection of frame t's
