@@ -82,21 +82,7 @@ fn ok(args: &[&str]) -> Run {
 }
 
 fn synth(out: &Path, width: &str, height: &str) {
-    ok(&[
-        "synth",
-        "--preset",
-        "high",
-        "--seed",
-        "3",
-        "--frames",
-        "4",
-        "--width",
-        width,
-        "--height",
-        height,
-        "-o",
-        out.to_str().unwrap(),
-    ]);
+    synth_ok(out, ("high", "3", "4"), (width, height), &[]);
 }
 
 /// What the MCAP logs say about each pair: stamps, stats, rigid pixel counts, C1.
