@@ -399,6 +399,14 @@ pub struct PipelineArgs {
     /// the first camera motion and no second refinement.
     #[arg(long)]
     pub no_rigidity_check: bool,
+    /// End with the flow-based camera motion, as the paper does: no dense RGB-D alignment
+    /// of the rigid region (photometric and depth error, Tukey-weighted, coarse to fine)
+    /// after it. The alignment corrects the pose where the optical flow of the static
+    /// scene is poor; its pose is kept only when it explains the images better. It is off
+    /// with `--flow gt`: oracle flow is exact, and the alignment's own floor (about 0.5 mm
+    /// and 0.01° on rendered, aliased images) would only add error.
+    #[arg(long)]
+    pub no_dense_alignment: bool,
     /// Camera-motion estimator: the refinement of section 4.2, or the 3-point RANSAC baseline.
     #[arg(long, value_enum, default_value_t = crate::pipeline::pair::PoseMethod::Refine)]
     pub pose: crate::pipeline::pair::PoseMethod,
@@ -665,6 +673,9 @@ impl PipelineArgs {
         }
         if self.no_rigidity_check {
             a.push("--no-rigidity-check".into());
+        }
+        if self.no_dense_alignment {
+            a.push("--no-dense-alignment".into());
         }
         if let Some(t) = self.threads {
             a.extend(["--threads".into(), t.to_string()]);

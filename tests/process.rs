@@ -102,6 +102,43 @@ fn baselines_behave_as_in_the_paper() {
     assert!(all(&eval(&a, &gt))["rpe_t_m"].as_f64().unwrap().is_finite());
 }
 
+/// With the project's own DIS flow on a `high` scene, the dense RGB-D alignment after the
+/// flow refinement is kept on every pair and cuts the ego-motion-flow EPE and the pose
+/// error of the flow-only pose at least by a third, with the RTN and without rigidity
+/// (measured: about ×0.2-0.4 on this log); with oracle flow it stays off.
+#[test]
+fn dense_alignment_improves_the_flow_pose_and_is_off_with_oracle_flow() {
+    let dir = tempfile::tempdir().unwrap();
+    let gt = dir.path().join("high.mcap");
+    synth(&gt, "high", "21");
+    for rigidity in ["rtn", "none"] {
+        let (with, without) = (dir.path().join("w.mcap"), dir.path().join("wo.mcap"));
+        let run = process_ok(&gt, &with, &["--rigidity", rigidity]);
+        assert!(
+            run.stderr.contains("dense alignment kept 4,"),
+            "{}",
+            run.stderr
+        );
+        let run = process_ok(
+            &gt,
+            &without,
+            &["--rigidity", rigidity, "--no-dense-alignment"],
+        );
+        assert!(run.stderr.contains("dense alignment kept 0,"));
+        let (w, wo) = (eval(&with, &gt), eval(&without, &gt));
+        for metric in ["ef_epe_px", "rpe_t_m"] {
+            let (a, b) = (
+                all(&w)[metric].as_f64().unwrap(),
+                all(&wo)[metric].as_f64().unwrap(),
+            );
+            assert!(a < 0.67 * b, "{rigidity} {metric}: {a} with vs {b} without");
+        }
+    }
+    let oracle = dir.path().join("o.mcap");
+    let run = process_ok(&gt, &oracle, &["--flow", "gt", "--rigidity", "gt"]);
+    assert!(run.stderr.contains("dense alignment kept 0,"));
+}
+
 /// The output holds every /rigidflow/* topic of DESIGN.md, one message per pair, stamped
 /// with frame t's stamp, decodable by Foxglove's Python reader (PairStats included).
 #[test]

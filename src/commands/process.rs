@@ -23,6 +23,7 @@ use crate::pipeline::pair::{rigid_ratio, PoseConfig, VerifyConfig};
 use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
 use crate::pipeline::transport::{shm, Transport};
 use crate::pipeline::wire::PairMsg;
+use crate::refine::direct::DirectConfig;
 use crate::rtn::RtnModel;
 
 /// Runs `process`.
@@ -497,6 +498,8 @@ pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
         // The geometric check is for a learned mask; ground truth stays as it is.
         verify: (args.rigidity == RigidityArg::Rtn && !args.no_rigidity_check)
             .then(VerifyConfig::default),
+        // The alignment corrects the errors of estimated flow; oracle flow has none.
+        direct: (!args.no_dense_alignment && args.flow != FlowArg::Gt).then(DirectConfig::default),
         ..PoseConfig::default()
     };
     pose.ransac.seed = args.ransac_seed;
@@ -508,11 +511,14 @@ pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
 struct Notes {
     failures: usize,
     rigidity_dropped: usize,
+    /// Pairs whose dense-alignment pose was kept.
+    aligned: usize,
 }
 
 impl Notes {
     fn observe(&mut self, pair: &PairMsg, bar: &indicatif::ProgressBar) {
         let r = &pair.result;
+        self.aligned += usize::from(r.aligned);
         if let Some(why) = &r.failure {
             let what = if r.refined {
                 self.rigidity_dropped += 1;
@@ -529,11 +535,12 @@ impl Notes {
 fn summary_line(report: &RunReport, notes: &Notes, skipped_frames: u64, elapsed: f64) -> String {
     let pairs = report.sink.pairs;
     format!(
-        "rigidflow: {pairs} pairs in {elapsed:.2} s ({:.1} pairs/s), dropped {}; pose failures {}, refined without rigidity {}, frames skipped {skipped_frames}; busy time per stage: flow {:.2} s, rigidity {:.2} s, pose+compose {:.2} s, write {:.2} s",
+        "rigidflow: {pairs} pairs in {elapsed:.2} s ({:.1} pairs/s), dropped {}; pose failures {}, refined without rigidity {}, dense alignment kept {}, frames skipped {skipped_frames}; busy time per stage: flow {:.2} s, rigidity {:.2} s, pose+compose {:.2} s, write {:.2} s",
         pairs as f64 / elapsed.max(1e-9),
         report.dropped(),
         notes.failures,
         notes.rigidity_dropped,
+        notes.aligned,
         report.flow.busy_s,
         report.rigidity.busy_s,
         report.pose.busy_s,
@@ -607,7 +614,11 @@ pub fn write_pair(
         refined: pair.refined,
         flow_source: sources.flow.into(),
         rigidity_source: sources.rigidity.into(),
-        pose_source: sources.pose.into(),
+        pose_source: if pair.aligned {
+            format!("{}+direct", sources.pose).into()
+        } else {
+            sources.pose.into()
+        },
     };
     writer.write(topics::STATS, schema::PAIR_STATS, t, &stats)
 }

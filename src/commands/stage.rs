@@ -29,7 +29,7 @@ pub fn run(args: &StageArgs) -> anyhow::Result<Outcome> {
     let stage = match args.name {
         StageName::Flow => OneStage::Flow(super::process::flow_stage(p, reader)?),
         StageName::Rigidity => OneStage::Rigidity(super::process::rigidity_stage(p, reader)?),
-        StageName::Pose => OneStage::Pose(super::process::pose_stage(p)),
+        StageName::Pose => OneStage::Pose(Box::new(super::process::pose_stage(p))),
     };
     let transport = Transport::iceoryx2(&args.run_id).context("joining the iceoryx2 services")?;
     let cfg = if args.live {

@@ -217,6 +217,8 @@ struct PairStatsFields {
     residual_px: f32,
     iterations: u32,
     refined: bool,
+    /// `pose_source` ends in `+direct`: the dense alignment's pose was kept.
+    aligned: bool,
 }
 
 #[derive(Default)]
@@ -282,6 +284,7 @@ impl Parts {
                     residual_px: f64::from(s.residual_px),
                     iterations: s.iterations as usize,
                     refined: s.refined,
+                    aligned: s.aligned,
                     failure: None,
                 },
             }),
@@ -433,6 +436,7 @@ fn decode_part(
                 residual_px: msg.residual_px,
                 iterations: msg.iterations,
                 refined: msg.refined,
+                aligned: msg.pose_source.ends_with("+direct"),
             };
             let slot = partial.entry(stamp).or_default();
             if slot.stats.replace(fields).is_some() {

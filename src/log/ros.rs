@@ -242,7 +242,8 @@ pub struct PairStats<'a> {
     /// Where the rigidity came from (`rtn`, `gt`, `none`).
     #[serde(borrow)]
     pub rigidity_source: std::borrow::Cow<'a, str>,
-    /// How the pose was estimated (`refine`, `ransac`).
+    /// How the pose was estimated (`refine`, `ransac`; `+direct` appended when the dense
+    /// RGB-D alignment's pose was kept).
     #[serde(borrow)]
     pub pose_source: std::borrow::Cow<'a, str>,
 }

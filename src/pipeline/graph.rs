@@ -511,7 +511,7 @@ pub enum OneStage {
     /// Rigidity and initial pose.
     Rigidity(RigidityStage),
     /// Refinement and composition.
-    Pose(PoseStage),
+    Pose(Box<PoseStage>),
 }
 
 /// Waits until `sub`'s topic has a publisher, then connects to it.

@@ -5,6 +5,7 @@
 use crate::camera::Se3;
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::motion::{self, MotionFields};
+use crate::refine::direct::{DirectConfig, DirectInput};
 use crate::refine::{self, RansacConfig, RefineConfig, RefineInput};
 
 /// How the camera motion is estimated.
@@ -38,6 +39,9 @@ pub struct PoseConfig {
     /// Check a given rigidity against the geometry and refine once more (see
     /// [`verify_rigidity`]); `None` keeps the mask as given.
     pub verify: Option<VerifyConfig>,
+    /// Dense RGB-D alignment of the rigid region after the flow-based estimate (see
+    /// [`refine::direct`]); `None` ends with the flow-based pose, as the paper does.
+    pub direct: Option<DirectConfig>,
 }
 
 /// Thresholds of the geometric rigidity check that follows the first refinement.
@@ -73,6 +77,7 @@ impl Default for PoseConfig {
             // Opt-in: for a learned mask (process turns it on with --rigidity rtn);
             // a ground-truth mask is kept as it is.
             verify: None,
+            direct: Some(DirectConfig::default()),
         }
     }
 }
@@ -114,6 +119,8 @@ pub struct PairResult {
     pub iterations: usize,
     /// False when the pose stage failed and `init` was kept; `failure` says why.
     pub refined: bool,
+    /// True when the dense alignment ran and its pose was kept (see [`refine::direct`]).
+    pub aligned: bool,
     /// Why the pose stage failed, or why it ran without the rigidity.
     pub failure: Option<String>,
 }
@@ -155,9 +162,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         refine_input.rigidity1 = None;
         result = run(&refine_input);
     }
-    // The mask the refinement ends with, when the geometric check changed it, and the
-    // motion fields of the final pose (composed here, where the check needs them).
-    let mut verified: Option<(Mask, MotionFields)> = None;
+    // The checked mask the second refinement used (the RTN path with the check on).
+    let mut checked: Option<Mask> = None;
     if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None) = (
         &result,
         inputs.rigidity0,
@@ -183,21 +189,12 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         second.occlusion = Some(&first.occlusion);
         // A second solve that fails keeps the first (its error is not the pair's).
         if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0) {
-            // The output mask: the same check, stricter, against the final motion.
-            let fields = compose(inputs, &r.cam1_from_cam0)?;
-            let mask = verify_rigidity(
-                mask0,
-                inputs.forward_flow,
-                &fields.ego_motion_flow,
-                verify.output_rigid_below_px,
-                verify.moving_above_px,
-            );
-            verified = Some((mask, fields));
             result = Ok(r);
+            checked = Some(mask);
         }
     }
-    let (cam1_from_cam0, points_used, inliers, residual_px, iterations, refined, failure) =
-        match result {
+    let (mut cam1_from_cam0, points_used, inliers, residual_px, iterations, refined, failure) =
+        match &result {
             Ok(r) => (
                 r.cam1_from_cam0,
                 r.points_used,
@@ -210,20 +207,46 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             ),
             Err(refine::RefineError::TooFewPoints { .. })
             | Err(refine::RefineError::MissingDepth1) => {
-                let why = result.err().map(|e| e.to_string());
+                let why = result.as_ref().err().map(|e| e.to_string());
                 (inputs.init, 0, 0, f64::NAN, 0, false, why)
             }
             Err(e) => return Err(PairError::Inputs(e.to_string())),
         };
-    let (rigidity, motion) = match verified {
-        Some((mask, fields)) => (mask, fields),
-        None => (
-            inputs
-                .rigidity0
-                .cloned()
-                .unwrap_or_else(|| Mask::filled(f0.color.width, f0.color.height, 255)),
-            compose(inputs, &cam1_from_cam0)?,
+    // Dense alignment of the rigid region from the flow pose (refine::direct): on the
+    // mask the last refinement used, without the pixels the flows call occluded.
+    let mut aligned = false;
+    if let (Some(direct), Ok(r)) = (&cfg.direct, &result) {
+        let support = match (&checked, rigidity_dropped) {
+            (Some(mask), _) => Some(mask),
+            (None, None) => inputs.rigidity0,
+            (None, Some(_)) => None,
+        };
+        let input = DirectInput {
+            intrinsics: f0.intrinsics,
+            color0: &f0.color,
+            color1: &inputs.frame1.color,
+            depth0_m: &f0.depth_m,
+            depth1_m: &inputs.frame1.depth_m,
+            rigidity0: support,
+            occlusion: Some(&r.occlusion),
+        };
+        let outcome = refine::direct::align(direct, &input, &cam1_from_cam0)
+            .map_err(|e| PairError::Inputs(e.to_string()))?;
+        aligned = outcome.accepted;
+        cam1_from_cam0 = outcome.cam1_from_cam0;
+    }
+    let motion = compose(inputs, &cam1_from_cam0)?;
+    let rigidity = match (inputs.rigidity0, checked.is_some(), cfg.verify) {
+        // The output mask: the check once more, stricter, against the final motion.
+        (Some(mask0), true, Some(verify)) => verify_rigidity(
+            mask0,
+            inputs.forward_flow,
+            &motion.ego_motion_flow,
+            verify.output_rigid_below_px,
+            verify.moving_above_px,
         ),
+        (Some(mask0), _, _) => mask0.clone(),
+        (None, _, _) => Mask::filled(f0.color.width, f0.color.height, 255),
     };
     Ok(PairResult {
         cam1_from_cam0,
@@ -234,6 +257,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         residual_px,
         iterations,
         refined,
+        aligned,
         failure,
     })
 }

@@ -1023,6 +1023,7 @@ const PAIR_POINTS_USED: usize = 0;
 const PAIR_INLIERS: usize = 1;
 const PAIR_ITERATIONS: usize = 2;
 const PAIR_REFINED: usize = 3;
+const PAIR_ALIGNED: usize = 4;
 
 impl Wire for PairMsg {
     const KIND: u16 = 4;
@@ -1051,6 +1052,7 @@ impl Wire for PairMsg {
         h.integers[PAIR_INLIERS] = r.inliers as u64;
         h.integers[PAIR_ITERATIONS] = r.iterations as u64;
         h.integers[PAIR_REFINED] = u64::from(r.refined);
+        h.integers[PAIR_ALIGNED] = u64::from(r.aligned);
     }
 
     fn from_view(v: &WireView<'_>) -> Result<Self, WireError> {
@@ -1088,6 +1090,7 @@ impl Wire for PairMsg {
                 residual_px: v.scalar(PAIR_RESIDUAL),
                 iterations: v.count(PAIR_ITERATIONS, "iterations")?,
                 refined: v.flag(PAIR_REFINED, "refined")?,
+                aligned: v.flag(PAIR_ALIGNED, "aligned")?,
                 failure,
             },
         })
@@ -1172,6 +1175,7 @@ mod tests {
                 residual_px: f64::NAN,
                 iterations: 7,
                 refined: false,
+                aligned: true,
                 failure,
             },
         }
@@ -1281,8 +1285,8 @@ mod tests {
             assert!(same_pose(&b.cam1_from_cam0, &r.cam1_from_cam0));
             assert_eq!(b.residual_px.to_bits(), r.residual_px.to_bits());
             assert_eq!(
-                (b.points_used, b.inliers, b.iterations, b.refined),
-                (1234, 1000, 7, false)
+                (b.points_used, b.inliers, b.iterations, b.refined, b.aligned),
+                (1234, 1000, 7, false, true)
             );
             assert_eq!(b.failure, r.failure);
         }

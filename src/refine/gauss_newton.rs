@@ -208,7 +208,7 @@ fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64
 }
 
 /// `exp(ξ) · pose` for `ξ = (v, ω)` (a retraction on SE(3), exact to first order).
-fn retract(pose: &Se3, step: &Vector6<f64>) -> Se3 {
+pub(super) fn retract(pose: &Se3, step: &Vector6<f64>) -> Se3 {
     let v = Vector3::new(step[0], step[1], step[2]);
     let w = Vector3::new(step[3], step[4], step[5]);
     Se3::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(w)) * pose

@@ -8,7 +8,7 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::camera::{Intrinsics, Se3};
-use crate::frame::{DepthImage, FlowField, Mask, Plane};
+use crate::frame::{ColorImage, DepthImage, FlowField, Mask, Plane};
 
 /// A planar patch: centre, two orthonormal in-plane axes and half extents (∞ = a plane).
 #[derive(Clone, Copy, Debug)]
@@ -89,6 +89,9 @@ pub struct Scene {
 pub struct Frame {
     /// Depth, metres, 0 where nothing is seen.
     pub depth: DepthImage,
+    /// Colour: a smooth procedural texture fixed to each surface (grey where nothing is
+    /// seen), so that brightness is constant along the motion.
+    pub color: ColorImage,
     /// Exact flow to the other frame (forward for t, backward for t+1).
     pub flow: FlowField,
     /// 255 on static surfaces, 0 on moving ones (and where nothing is seen).
@@ -197,6 +200,7 @@ impl Scene {
         };
         let mut frame = Frame {
             depth: DepthImage::filled(w, h, 0.0),
+            color: ColorImage::filled(w, h, [128; 3]),
             flow: FlowField::filled(w, h, [f32::NAN; 2]),
             rigidity: Mask::filled(w, h, 0),
             surface: Plane::filled(w, h, -1),
@@ -219,6 +223,9 @@ impl Scene {
                 let moving = surfaces[i].moving;
                 *frame.rigidity.at_mut(x, y) = if moving { 0 } else { 255 };
                 let p_other = if moving { to_other_time * p } else { p };
+                // The texture is a function of the point where it sits at time t.
+                let p_t = if moving && time == 1 { p_other } else { p };
+                *frame.color.at_mut(x, y) = texture(&p_t);
                 if let Some(uv) = k.project(&(other_from_0 * p_other)) {
                     *frame.flow.at_mut(x, y) = [(uv.x - x as f64) as f32, (uv.y - y as f64) as f32];
                 }
@@ -226,6 +233,16 @@ impl Scene {
         }
         frame
     }
+}
+
+/// A smooth procedural colour at a point (sinusoids of 0.15-0.6 m wavelength).
+fn texture(p: &Point3<f64>) -> [u8; 3] {
+    let g = 128.0
+        + 45.0 * (11.0 * p.x + 3.0 * p.z).sin() * (9.0 * p.y - 2.0 * p.z).cos()
+        + 30.0 * (23.0 * p.y + 17.0 * p.x).sin()
+        + 20.0 * (31.0 * p.z - 13.0 * p.y).cos();
+    let v = g.clamp(0.0, 255.0) as u8;
+    [v, v.saturating_add(10), v.saturating_sub(10)]
 }
 
 /// Adds seeded, spatially smooth Gaussian noise to a flow field: independent normal

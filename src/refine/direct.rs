@@ -1,0 +1,662 @@
+//! Dense RGB-D alignment of the rigid region: the last step of the pose stage, after the
+//! flow refinement of section 4.2 (eq. 7).
+//!
+//! Eq. 7 takes its correspondences from the optical flow, so the camera motion can be
+//! no better than the flow on the static part of the scene. Where the static part is
+//! weakly textured or sits beside large moving objects, a patch-based flow (DIS) drags
+//! the moving objects' flow into it, and the pose inherits that error. This step uses
+//! the pixels themselves instead: from the flow-refined pose it minimises, over C1,
+//!
+//! ```text
+//! Σ_x  ρ(I₁(π(C1 x₀)) − I₀(u))  +  ρ((D₁(π(C1 x₀)) − [C1 x₀]_z) / σ_z)
+//! ```
+//!
+//! over the rigid, unoccluded pixels u of frame t (x₀ = π⁻¹(u, D₀(u))): the photometric
+//! error of the grey images and the depth error of frame t+1's depth map against the
+//! moved point, as in dense RGB-D odometry (Kerl, Sturm and Cremers, "Robust odometry
+//! estimation for RGB-D cameras", ICRA 2013; Steinbrücker et al., ICCVW 2011).
+//!
+//! - ρ is Tukey's biweight, so pixels that break the model (moving objects the mask
+//!   missed, occlusions, specularities) get no weight instead of a bounded one;
+//! - σ_z = `depth_sigma_m` · max(z, 1 m) puts depth errors on the scale of sensor noise;
+//! - coarse to fine on a pyramid of 2×2 means, iteratively reweighted Gauss-Newton with
+//!   Levenberg-Marquardt damping on the left perturbation `C1 ← exp(ξ) C1`;
+//! - the result is kept only if its robust cost at the finest level is lower than the
+//!   starting pose's and enough pixels agree with it; otherwise the flow pose stands.
+//!
+//! Normal equations are summed in f64 over fixed chunks of pixels (in parallel) and the
+//! chunk sums added in chunk order, so the result does not depend on the thread count.
+
+use nalgebra::{Matrix3, Matrix6, Point3, Vector3, Vector6};
+use rayon::prelude::*;
+
+use super::gauss_newton::retract;
+use super::masks::is_rigid;
+use crate::camera::{Intrinsics, Se3};
+use crate::frame::{ColorImage, DepthImage, Mask};
+
+/// Settings of the dense alignment; [`Default`] gives the values the pose stage uses.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DirectConfig {
+    /// Pyramid levels (1 = full resolution only).
+    pub levels: usize,
+    /// Gauss-Newton iterations per level at most.
+    pub max_iterations: usize,
+    /// At most this many pixels per level enter the sums (a regular grid thins them).
+    pub max_pixels_per_level: usize,
+    /// Tukey cut-off of the photometric residual, grey levels (0-255).
+    pub photometric_cutoff: f64,
+    /// Tukey cut-off of the depth residual, in units of σ_z.
+    pub depth_cutoff: f64,
+    /// Depth noise per metre of depth (σ_z = this · max(z, 1 m)), metres.
+    pub depth_sigma_m: f64,
+    /// Nearest usable depth, metres.
+    pub min_depth_m: f64,
+    /// Farthest usable depth, metres.
+    pub max_depth_m: f64,
+    /// Fewest usable pixels at a level; a coarser level with fewer is skipped, and fewer
+    /// at the finest level leaves the starting pose.
+    pub min_pixels: usize,
+    /// Fraction of the finest level's pixels that must agree with the result (residual
+    /// within the photometric cut-off) for it to be kept.
+    pub min_inlier_fraction: f64,
+}
+
+impl Default for DirectConfig {
+    fn default() -> Self {
+        Self {
+            levels: 3,
+            max_iterations: 10,
+            max_pixels_per_level: 20_000,
+            photometric_cutoff: 8.0,
+            depth_cutoff: 4.0,
+            depth_sigma_m: 0.01,
+            min_depth_m: 0.01,
+            max_depth_m: 500.0,
+            min_pixels: 200,
+            min_inlier_fraction: 0.2,
+        }
+    }
+}
+
+/// The two frames and the support of the alignment.
+#[derive(Clone, Copy, Debug)]
+pub struct DirectInput<'a> {
+    /// Pinhole intrinsics of both frames.
+    pub intrinsics: Intrinsics,
+    /// Frame-t colour.
+    pub color0: &'a ColorImage,
+    /// Frame-(t+1) colour.
+    pub color1: &'a ColorImage,
+    /// Frame-t depth, metres (0 = invalid).
+    pub depth0_m: &'a DepthImage,
+    /// Frame-(t+1) depth, metres (0 = invalid).
+    pub depth1_m: &'a DepthImage,
+    /// Frame-t pixels that may enter (rigid, ≥ 128); `None` = every pixel.
+    pub rigidity0: Option<&'a Mask>,
+    /// Frame-t pixels to leave out (occluded or flow-inconsistent, ≥ 128).
+    pub occlusion: Option<&'a Mask>,
+}
+
+/// The outcome of an alignment.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DirectResult {
+    /// The camera motion C1: the aligned one when `accepted`, else the starting one.
+    pub cam1_from_cam0: Se3,
+    /// Whether the aligned pose was kept (lower cost and enough agreeing pixels).
+    pub accepted: bool,
+    /// Pixels of the finest level that entered the sums.
+    pub pixels_used: usize,
+    /// Fraction of them within the photometric cut-off at the returned pose.
+    pub inlier_fraction: f64,
+    /// Gauss-Newton steps taken, all levels together.
+    pub iterations: usize,
+}
+
+/// Why the alignment could not run at all.
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
+pub enum DirectError {
+    /// An input image's size differs from frame t's depth.
+    #[error("{what} is {found:?} pixels but the frame-t depth is {expected:?}")]
+    SizeMismatch {
+        /// Which input.
+        what: &'static str,
+        /// `(width, height)` of the frame-t depth.
+        expected: (usize, usize),
+        /// `(width, height)` of the offending input.
+        found: (usize, usize),
+    },
+    /// Focal lengths not positive or parameters not finite.
+    #[error("invalid camera intrinsics {0:?}")]
+    InvalidIntrinsics(Intrinsics),
+    /// A setting out of range.
+    #[error("invalid dense-alignment setting: {0}")]
+    InvalidConfig(&'static str),
+}
+
+impl DirectConfig {
+    fn validate(&self) -> Result<(), DirectError> {
+        let bad = |why| Err(DirectError::InvalidConfig(why));
+        if self.levels == 0 || self.max_pixels_per_level == 0 {
+            return bad("levels and max_pixels_per_level must be at least 1");
+        }
+        if !(self.photometric_cutoff > 0.0 && self.depth_cutoff > 0.0 && self.depth_sigma_m > 0.0) {
+            return bad("cut-offs and depth_sigma_m must be positive");
+        }
+        if !(self.min_depth_m > 0.0 && self.min_depth_m < self.max_depth_m) {
+            return bad("need 0 < min_depth_m < max_depth_m");
+        }
+        if !(0.0..=1.0).contains(&self.min_inlier_fraction) {
+            return bad("min_inlier_fraction must be in [0, 1]");
+        }
+        Ok(())
+    }
+}
+
+impl DirectInput<'_> {
+    fn validate(&self) -> Result<(), DirectError> {
+        if !self.intrinsics.is_valid() {
+            return Err(DirectError::InvalidIntrinsics(self.intrinsics));
+        }
+        let expected = (self.depth0_m.width, self.depth0_m.height);
+        let check = |what, size: (usize, usize)| {
+            if size == expected {
+                Ok(())
+            } else {
+                Err(DirectError::SizeMismatch {
+                    what,
+                    expected,
+                    found: size,
+                })
+            }
+        };
+        check("frame-t colour", (self.color0.width, self.color0.height))?;
+        check(
+            "frame-(t+1) colour",
+            (self.color1.width, self.color1.height),
+        )?;
+        check(
+            "frame-(t+1) depth",
+            (self.depth1_m.width, self.depth1_m.height),
+        )?;
+        if let Some(m) = self.rigidity0 {
+            check("frame-t rigidity", (m.width, m.height))?;
+        }
+        if let Some(m) = self.occlusion {
+            check("occlusion", (m.width, m.height))?;
+        }
+        Ok(())
+    }
+}
+
+/// One pyramid level of both frames: frame t as intensity, depth and support; frame t+1
+/// as intensity and depth with their central-difference gradients.
+struct Level {
+    width: usize,
+    height: usize,
+    intrinsics: Intrinsics,
+    gray0: Vec<f32>,
+    depth0: Vec<f32>,
+    support0: Vec<bool>,
+    gray1: Vec<f32>,
+    depth1: Vec<f32>,
+}
+
+/// Grey value (BT.601 luma) of each pixel, 0-255.
+fn gray(image: &ColorImage) -> Vec<f32> {
+    image
+        .data
+        .iter()
+        .map(|&[r, g, b]| 0.299 * f32::from(r) + 0.587 * f32::from(g) + 0.114 * f32::from(b))
+        .collect()
+}
+
+/// The 5-tap binomial blur `[1 4 6 4 1] / 16` along rows and then columns (σ ≈ 1 px),
+/// borders clamped. Rendered and sharp images alias at edges, and interpolating an
+/// aliased image at sub-pixel positions biases the alignment towards whole pixels; the
+/// blur removes most of it, as a camera's optics would.
+fn blur(values: &[f32], width: usize, height: usize) -> Vec<f32> {
+    const TAPS: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+    let mut rows = vec![0.0f32; values.len()];
+    for y in 0..height {
+        let row = &values[y * width..(y + 1) * width];
+        for x in 0..width {
+            rows[y * width + x] = (0..5)
+                .map(|k| TAPS[k] * row[clamp(x as isize + k as isize - 2, width)])
+                .sum();
+        }
+    }
+    let mut out = vec![0.0f32; values.len()];
+    for y in 0..height {
+        for x in 0..width {
+            out[y * width + x] = (0..5)
+                .map(|k| TAPS[k] * rows[clamp(y as isize + k as isize - 2, height) * width + x])
+                .sum();
+        }
+    }
+    out
+}
+
+/// Half-size means of 2×2 blocks (odd last rows and columns dropped).
+fn half(values: &[f32], width: usize, height: usize) -> Vec<f32> {
+    let (w, h) = (width / 2, height / 2);
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let (r0, r1) = (2 * y * width, (2 * y + 1) * width);
+        for x in 0..w {
+            let s = values[r0 + 2 * x]
+                + values[r0 + 2 * x + 1]
+                + values[r1 + 2 * x]
+                + values[r1 + 2 * x + 1];
+            out.push(0.25 * s);
+        }
+    }
+    out
+}
+
+/// Half-size depth: the mean of a 2×2 block whose four depths are valid and within 5 %
+/// of each other, else 0 (a block across a depth edge has no single depth).
+fn half_depth(depth: &[f32], width: usize, height: usize) -> Vec<f32> {
+    let (w, h) = (width / 2, height / 2);
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let (r0, r1) = (2 * y * width, (2 * y + 1) * width);
+        for x in 0..w {
+            let d = [
+                depth[r0 + 2 * x],
+                depth[r0 + 2 * x + 1],
+                depth[r1 + 2 * x],
+                depth[r1 + 2 * x + 1],
+            ];
+            let lo = d.iter().copied().fold(f32::INFINITY, f32::min);
+            let hi = d.iter().copied().fold(0.0f32, f32::max);
+            let ok = lo > 0.0 && lo.is_finite() && hi <= 1.05 * lo;
+            out.push(if ok {
+                0.25 * (d[0] + d[1] + d[2] + d[3])
+            } else {
+                0.0
+            });
+        }
+    }
+    out
+}
+
+/// Half-size support: a block is supported when all four pixels are.
+fn half_support(support: &[bool], width: usize, height: usize) -> Vec<bool> {
+    let (w, h) = (width / 2, height / 2);
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let (r0, r1) = (2 * y * width, (2 * y + 1) * width);
+        for x in 0..w {
+            out.push(
+                support[r0 + 2 * x]
+                    && support[r0 + 2 * x + 1]
+                    && support[r1 + 2 * x]
+                    && support[r1 + 2 * x + 1],
+            );
+        }
+    }
+    out
+}
+
+/// The pyramid, finest level first; it stops early where a level would be under 16
+/// pixels on a side.
+fn pyramid(cfg: &DirectConfig, input: &DirectInput) -> Vec<Level> {
+    let (w, h) = (input.depth0_m.width, input.depth0_m.height);
+    let usable = |d: f32| f64::from(d) >= cfg.min_depth_m && f64::from(d) <= cfg.max_depth_m;
+    let clean = |d: &DepthImage| -> Vec<f32> {
+        d.data
+            .iter()
+            .map(|&v| if v.is_finite() && usable(v) { v } else { 0.0 })
+            .collect()
+    };
+    let support0 = (0..w * h)
+        .map(|i| {
+            input.rigidity0.is_none_or(|m| is_rigid(m.data[i]))
+                && input.occlusion.is_none_or(|m| m.data[i] < 128)
+        })
+        .collect();
+    let mut levels = vec![Level {
+        width: w,
+        height: h,
+        intrinsics: input.intrinsics,
+        gray0: blur(&gray(input.color0), w, h),
+        depth0: clean(input.depth0_m),
+        support0,
+        gray1: blur(&gray(input.color1), w, h),
+        depth1: clean(input.depth1_m),
+    }];
+    while levels.len() < cfg.levels {
+        let last = &levels[levels.len() - 1];
+        let (lw, lh) = (last.width, last.height);
+        if lw / 2 < 16 || lh / 2 < 16 {
+            break;
+        }
+        let k = last.intrinsics;
+        // A 2×2 mean puts the coarse pixel centre at the middle of its block.
+        let intrinsics = Intrinsics::new(
+            k.fx / 2.0,
+            k.fy / 2.0,
+            (k.cx + 0.5) / 2.0 - 0.5,
+            (k.cy + 0.5) / 2.0 - 0.5,
+        );
+        let next = Level {
+            width: lw / 2,
+            height: lh / 2,
+            intrinsics,
+            gray0: half(&last.gray0, lw, lh),
+            depth0: half_depth(&last.depth0, lw, lh),
+            support0: half_support(&last.support0, lw, lh),
+            gray1: half(&last.gray1, lw, lh),
+            depth1: half_depth(&last.depth1, lw, lh),
+        };
+        levels.push(next);
+    }
+    levels
+}
+
+/// A frame-t pixel of a level that enters the sums: its point and intensity.
+#[derive(Clone, Copy)]
+struct Sample {
+    p0: Point3<f64>,
+    gray0: f64,
+}
+
+/// The supported pixels of a level with valid depth, thinned to a regular grid of at most
+/// `max_pixels` (raster order, so the result is reproducible).
+fn samples(level: &Level, max_pixels: usize) -> Vec<Sample> {
+    let (w, h) = (level.width, level.height);
+    let stride = ((w * h) as f64 / max_pixels as f64).sqrt().ceil().max(1.0) as usize;
+    let k = level.intrinsics;
+    let mut out = Vec::new();
+    for y in (1..h.saturating_sub(1)).step_by(stride) {
+        for x in (1..w.saturating_sub(1)).step_by(stride) {
+            let i = y * w + x;
+            let d = level.depth0[i];
+            if d > 0.0 && level.support0[i] {
+                out.push(Sample {
+                    p0: k.unproject(x as f64, y as f64, f64::from(d)),
+                    gray0: f64::from(level.gray0[i]),
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Bilinear sample of intensity and its gradient, and of depth and its gradient when the
+/// four depths around the point are valid; `None` outside the interior of the image.
+struct Warped {
+    gray: f64,
+    gray_grad: [f64; 2],
+    depth: Option<(f64, [f64; 2])>,
+}
+
+fn sample_at(level: &Level, u: f64, v: f64) -> Option<Warped> {
+    let (w, h) = (level.width, level.height);
+    // One pixel of margin on each side for the central differences.
+    if !(u >= 1.0 && v >= 1.0 && u < w.saturating_sub(2) as f64 && v < h.saturating_sub(2) as f64) {
+        return None;
+    }
+    let (x0, y0) = (u.floor() as usize, v.floor() as usize);
+    let (ax, ay) = (u - x0 as f64, v - y0 as f64);
+    let at = |img: &[f32], x: usize, y: usize| f64::from(img[y * w + x]);
+    let lerp = |img: &[f32], x: usize, y: usize| {
+        let top = at(img, x, y) * (1.0 - ax) + at(img, x + 1, y) * ax;
+        let bottom = at(img, x, y + 1) * (1.0 - ax) + at(img, x + 1, y + 1) * ax;
+        top * (1.0 - ay) + bottom * ay
+    };
+    // The gradient of the bilinear interpolant: exact derivative of what the residual
+    // sees, so the Gauss-Newton model matches the cost.
+    let grad = |img: &[f32]| {
+        let dx_top = at(img, x0 + 1, y0) - at(img, x0, y0);
+        let dx_bottom = at(img, x0 + 1, y0 + 1) - at(img, x0, y0 + 1);
+        let dy_left = at(img, x0, y0 + 1) - at(img, x0, y0);
+        let dy_right = at(img, x0 + 1, y0 + 1) - at(img, x0 + 1, y0);
+        [
+            dx_top * (1.0 - ay) + dx_bottom * ay,
+            dy_left * (1.0 - ax) + dy_right * ax,
+        ]
+    };
+    let corners = [
+        level.depth1[y0 * w + x0],
+        level.depth1[y0 * w + x0 + 1],
+        level.depth1[(y0 + 1) * w + x0],
+        level.depth1[(y0 + 1) * w + x0 + 1],
+    ];
+    let lo = corners.iter().copied().fold(f32::INFINITY, f32::min);
+    let hi = corners.iter().copied().fold(0.0f32, f32::max);
+    // Across a depth edge the interpolated depth belongs to neither surface.
+    let depth =
+        (lo > 0.0 && hi <= 1.05 * lo).then(|| (lerp(&level.depth1, x0, y0), grad(&level.depth1)));
+    Some(Warped {
+        gray: lerp(&level.gray1, x0, y0),
+        gray_grad: grad(&level.gray1),
+        depth,
+    })
+}
+
+/// Tukey's biweight: cost `c²/6 · (1 − (1 − (r/c)²)³)` (flat `c²/6` beyond `c`) and IRLS
+/// weight `(1 − (r/c)²)²` (0 beyond `c`).
+#[inline]
+fn tukey(r: f64, c: f64) -> (f64, f64) {
+    let s = r / c;
+    if s.abs() >= 1.0 {
+        (c * c / 6.0, 0.0)
+    } else {
+        let t = 1.0 - s * s;
+        (c * c / 6.0 * (1.0 - t * t * t), t * t)
+    }
+}
+
+/// Normal equations, robust cost and agreeing pixels of a pose.
+#[derive(Clone, Copy)]
+struct Linearisation {
+    cost: f64,
+    hessian: Matrix6<f64>,
+    gradient: Vector6<f64>,
+    inliers: usize,
+}
+
+impl Linearisation {
+    fn zero() -> Self {
+        Self {
+            cost: 0.0,
+            hessian: Matrix6::zeros(),
+            gradient: Vector6::zeros(),
+            inliers: 0,
+        }
+    }
+}
+
+/// Pixels per partial sum; fixed so that the sums do not depend on the thread count.
+const CHUNK: usize = 1024;
+
+fn linearise(cfg: &DirectConfig, level: &Level, pts: &[Sample], pose: &Se3) -> Linearisation {
+    let rotation: Matrix3<f64> = pose.rotation.to_rotation_matrix().into_inner();
+    let translation = pose.translation.vector;
+    let partial: Vec<Linearisation> = pts
+        .par_chunks(CHUNK)
+        .map(|chunk| linearise_chunk(cfg, level, chunk, &rotation, &translation))
+        .collect();
+    let mut total = Linearisation::zero();
+    for p in &partial {
+        total.cost += p.cost;
+        total.hessian += p.hessian;
+        total.gradient += p.gradient;
+        total.inliers += p.inliers;
+    }
+    total
+}
+
+fn linearise_chunk(
+    cfg: &DirectConfig,
+    level: &Level,
+    pts: &[Sample],
+    rotation: &Matrix3<f64>,
+    translation: &Vector3<f64>,
+) -> Linearisation {
+    let k = level.intrinsics;
+    let (ci, cz) = (cfg.photometric_cutoff, cfg.depth_cutoff);
+    // A pixel that leaves the image or the camera costs as much as an outlier of both
+    // terms, so that costs of different poses over the same pixels compare.
+    let outside = ci * ci / 6.0 + cz * cz / 6.0;
+    let mut lin = Linearisation::zero();
+    let mut upper = [[0.0f64; 6]; 6];
+    let mut add = |j: &[f64; 6], weight: f64, r: f64, gradient: &mut Vector6<f64>| {
+        for a in 0..6 {
+            let wa = weight * j[a];
+            for b in a..6 {
+                upper[a][b] += wa * j[b];
+            }
+            gradient[a] += wa * r;
+        }
+    };
+    for s in pts {
+        let q = rotation * s.p0.coords + translation;
+        if q.z < 1e-6 {
+            lin.cost += outside;
+            continue;
+        }
+        let iz = 1.0 / q.z;
+        let (u, v) = (k.fx * q.x * iz + k.cx, k.fy * q.y * iz + k.cy);
+        let Some(warped) = sample_at(level, u, v) else {
+            lin.cost += outside;
+            continue;
+        };
+        // d(u, v)/dq for the pinhole projection.
+        let du = Vector3::new(k.fx * iz, 0.0, -k.fx * q.x * iz * iz);
+        let dv = Vector3::new(0.0, k.fy * iz, -k.fy * q.y * iz * iz);
+        // A residual's derivative g = dr/dq becomes dr/dξ = [g, q × g] for the left
+        // perturbation exp(ξ) q ≈ q + v + ω × q.
+        let jacobian = |g: Vector3<f64>| {
+            let c = q.cross(&g);
+            [g.x, g.y, g.z, c.x, c.y, c.z]
+        };
+        let r_gray = warped.gray - s.gray0;
+        let (cost, weight) = tukey(r_gray, ci);
+        lin.cost += cost;
+        if weight > 0.0 {
+            lin.inliers += 1;
+            let g = du * warped.gray_grad[0] + dv * warped.gray_grad[1];
+            add(&jacobian(g), weight, r_gray, &mut lin.gradient);
+        }
+        match warped.depth {
+            Some((depth, grad)) => {
+                let sigma = cfg.depth_sigma_m * q.z.max(1.0);
+                let r_depth = (depth - q.z) / sigma;
+                let (cost, weight) = tukey(r_depth, cz);
+                lin.cost += cost;
+                if weight > 0.0 {
+                    let g = (du * grad[0] + dv * grad[1] - Vector3::z()) / sigma;
+                    add(&jacobian(g), weight, r_depth, &mut lin.gradient);
+                }
+            }
+            None => lin.cost += cz * cz / 6.0,
+        }
+    }
+    lin.hessian = Matrix6::from_fn(|a, b| upper[a.min(b)][a.max(b)]);
+    lin
+}
+
+/// Damped Gauss-Newton at one level from `pose`; returns the pose and the steps taken.
+fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) -> (Se3, usize) {
+    let mut pose = *init;
+    let mut lin = linearise(cfg, level, pts, &pose);
+    let mut lambda = 0.0f64;
+    let mut iterations = 0;
+    while iterations < cfg.max_iterations {
+        let mut accepted = None;
+        while lambda <= 1e4 {
+            let mut a = lin.hessian;
+            for d in 0..6 {
+                a[(d, d)] += lambda * lin.hessian[(d, d)].max(1e-9) + 1e-12;
+            }
+            let step = a.cholesky().map(|c| c.solve(&(-lin.gradient)));
+            if let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) {
+                if step.norm() < 1e-10 {
+                    return (pose, iterations);
+                }
+                let candidate = retract(&pose, &step);
+                let next = linearise(cfg, level, pts, &candidate);
+                if next.cost <= lin.cost {
+                    accepted = Some((candidate, next));
+                    break;
+                }
+            }
+            lambda = if lambda == 0.0 { 1e-4 } else { lambda * 10.0 };
+        }
+        let Some((candidate, next)) = accepted else {
+            break;
+        };
+        iterations += 1;
+        let decrease = lin.cost - next.cost;
+        let previous = lin.cost;
+        pose = candidate;
+        lin = next;
+        lambda = if lambda < 1e-3 { 0.0 } else { lambda / 10.0 };
+        if decrease <= 1e-6 * previous {
+            break;
+        }
+    }
+    (pose, iterations)
+}
+
+/// Aligns frame t+1 to frame t from `init` (the flow-refined camera motion) and returns
+/// the better of the two poses by the robust cost at full resolution.
+pub fn align(
+    cfg: &DirectConfig,
+    input: &DirectInput<'_>,
+    init: &Se3,
+) -> Result<DirectResult, DirectError> {
+    cfg.validate()?;
+    input.validate()?;
+    let levels = pyramid(cfg, input);
+    let mut pose = *init;
+    let mut iterations = 0;
+    let mut finest = Vec::new();
+    for (index, level) in levels.iter().enumerate().rev() {
+        let pts = samples(level, cfg.max_pixels_per_level);
+        if index == 0 {
+            finest = pts;
+            if finest.len() < cfg.min_pixels {
+                break;
+            }
+            let (p, n) = solve_level(cfg, level, &finest, &pose);
+            pose = p;
+            iterations += n;
+        } else if pts.len() >= cfg.min_pixels {
+            let (p, n) = solve_level(cfg, level, &pts, &pose);
+            pose = p;
+            iterations += n;
+        }
+    }
+    let keep_init = |inliers: usize| DirectResult {
+        cam1_from_cam0: *init,
+        accepted: false,
+        pixels_used: finest.len(),
+        inlier_fraction: inliers as f64 / finest.len().max(1) as f64,
+        iterations,
+    };
+    if finest.len() < cfg.min_pixels {
+        return Ok(keep_init(0));
+    }
+    let before = linearise(cfg, &levels[0], &finest, init);
+    let after = linearise(cfg, &levels[0], &finest, &pose);
+    let fraction = after.inliers as f64 / finest.len() as f64;
+    if after.cost < before.cost && fraction >= cfg.min_inlier_fraction {
+        Ok(DirectResult {
+            cam1_from_cam0: pose,
+            accepted: true,
+            pixels_used: finest.len(),
+            inlier_fraction: fraction,
+            iterations,
+        })
+    } else {
+        Ok(keep_init(before.inliers))
+    }
+}
+
+#[cfg(test)]
+mod tests;
