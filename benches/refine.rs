@@ -10,6 +10,7 @@ use rigidflow::camera::Se3;
 use rigidflow::frame::RgbdFrame;
 use rigidflow::motion::compose;
 use rigidflow::pipeline::pair::{estimate_pair, PairInputs, PoseConfig, VerifyConfig};
+use rigidflow::refine::direct::{align, DirectConfig, DirectInput};
 use rigidflow::refine::gauss_newton::{solve_gated, Observation, SolverSettings};
 use rigidflow::refine::sampling::sample_correspondences;
 use rigidflow::refine::{refine_camera_motion, RefineConfig, RefineInput};
@@ -47,7 +48,8 @@ fn bench(c: &mut Criterion) {
         b.iter(|| pool.install(|| refine_camera_motion(&refine, &input, &Se3::identity())))
     });
     // The whole pose stage of `process` (issue 7's "time per stage"): refinement, the
-    // geometric rigidity check with its second refinement, and the motion fields.
+    // geometric rigidity check with its second refinement, the dense alignment and the
+    // motion fields.
     let rgbd = |f: &rigidflow::synth::SynthFrame| RgbdFrame {
         stamp_ns: f.stamp_ns,
         seq: f.index as u64,
@@ -78,7 +80,7 @@ fn bench(c: &mut Criterion) {
         );
     }
     eprintln!(
-        "pose stage 640×480 (refine, check, refine, compose): {:.1} ms CPU per pair (one core)",
+        "pose stage 640×480 (refine, check, refine, align, compose): {:.1} ms CPU per pair (one core)",
         (support::process_cpu_s() - c0) / runs as f64 * 1e3
     );
     let c0 = support::process_cpu_s();
@@ -97,6 +99,37 @@ fn bench(c: &mut Criterion) {
     eprintln!(
         "  of which the motion fields (eqs. 3-5): {:.1} ms CPU per pair (one core)",
         (support::process_cpu_s() - c0) / runs as f64 * 1e3
+    );
+    // The dense alignment alone (refine::direct), from the truth moved by 1 cm and 0.5°.
+    let direct_input = DirectInput {
+        intrinsics: f0.intrinsics,
+        color0: &f0.color,
+        color1: &f1.color,
+        depth0_m: &f0.depth_m,
+        depth1_m: &f1.depth_m,
+        rigidity0: Some(&gt.rigidity),
+        occlusion: None,
+    };
+    let start = Se3::new(
+        nalgebra::Vector3::new(0.006, -0.005, 0.006),
+        nalgebra::Vector3::new(0.005, -0.006, 0.003),
+    ) * gt.cam1_from_cam0;
+    let direct = DirectConfig::default();
+    let c0 = support::process_cpu_s();
+    let mut last = None;
+    for _ in 0..runs {
+        last = Some(std::hint::black_box(
+            pool.install(|| align(&direct, &direct_input, &start))
+                .expect("align"),
+        ));
+    }
+    let last = last.expect("runs > 0");
+    eprintln!(
+        "  of which the dense alignment: {:.1} ms CPU per pair (one core; {} pixels, {} steps, kept {})",
+        (support::process_cpu_s() - c0) / runs as f64 * 1e3,
+        last.pixels_used,
+        last.iterations,
+        last.accepted
     );
     c.bench_function("pose stage 640x480 (one core)", |b| {
         b.iter(|| pool.install(|| estimate_pair(&pose_cfg, &pair)))

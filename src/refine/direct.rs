@@ -67,7 +67,7 @@ impl Default for DirectConfig {
         Self {
             levels: 3,
             max_iterations: 10,
-            max_pixels_per_level: 20_000,
+            max_pixels_per_level: 12_000,
             photometric_cutoff: 8.0,
             depth_cutoff: 4.0,
             depth_sigma_m: 0.01,
@@ -216,23 +216,31 @@ fn gray(image: &ColorImage) -> Vec<f32> {
 /// aliased image at sub-pixel positions biases the alignment towards whole pixels; the
 /// blur removes most of it, as a camera's optics would.
 fn blur(values: &[f32], width: usize, height: usize) -> Vec<f32> {
-    const TAPS: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
-    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
-    let mut rows = vec![0.0f32; values.len()];
-    for y in 0..height {
-        let row = &values[y * width..(y + 1) * width];
-        for x in 0..width {
-            rows[y * width + x] = (0..5)
-                .map(|k| TAPS[k] * row[clamp(x as isize + k as isize - 2, width)])
-                .sum();
-        }
-    }
+    let rows = blur_lines(values, width, height, 1, width);
+    blur_lines(&rows, height, width, width, 1)
+}
+
+/// The binomial blur along lines of `n` samples `step` apart; `lines` lines whose starts
+/// are `line_step` apart. Interior samples take the five taps directly; the two at each
+/// end clamp to the line.
+fn blur_lines(values: &[f32], n: usize, lines: usize, step: usize, line_step: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; values.len()];
-    for y in 0..height {
-        for x in 0..width {
-            out[y * width + x] = (0..5)
-                .map(|k| TAPS[k] * rows[clamp(y as isize + k as isize - 2, height) * width + x])
-                .sum();
+    for line in 0..lines {
+        let base = line * line_step;
+        let at = |i: usize| values[base + i * step];
+        let clamped = |i: isize| at(i.clamp(0, n as isize - 1) as usize);
+        for i in 0..n {
+            let v = if i >= 2 && i + 2 < n {
+                (at(i - 2) + at(i + 2)) * (1.0 / 16.0)
+                    + (at(i - 1) + at(i + 1)) * (4.0 / 16.0)
+                    + at(i) * (6.0 / 16.0)
+            } else {
+                let c = i as isize;
+                (clamped(c - 2) + clamped(c + 2)) * (1.0 / 16.0)
+                    + (clamped(c - 1) + clamped(c + 1)) * (4.0 / 16.0)
+                    + at(i) * (6.0 / 16.0)
+            };
+            out[base + i * step] = v;
         }
     }
     out
@@ -395,44 +403,41 @@ struct Warped {
 
 fn sample_at(level: &Level, u: f64, v: f64) -> Option<Warped> {
     let (w, h) = (level.width, level.height);
-    // One pixel of margin on each side for the central differences.
+    // One pixel of margin on each side.
     if !(u >= 1.0 && v >= 1.0 && u < w.saturating_sub(2) as f64 && v < h.saturating_sub(2) as f64) {
         return None;
     }
-    let (x0, y0) = (u.floor() as usize, v.floor() as usize);
+    let (x0, y0) = (u as usize, v as usize);
     let (ax, ay) = (u - x0 as f64, v - y0 as f64);
-    let at = |img: &[f32], x: usize, y: usize| f64::from(img[y * w + x]);
-    let lerp = |img: &[f32], x: usize, y: usize| {
-        let top = at(img, x, y) * (1.0 - ax) + at(img, x + 1, y) * ax;
-        let bottom = at(img, x, y + 1) * (1.0 - ax) + at(img, x + 1, y + 1) * ax;
-        top * (1.0 - ay) + bottom * ay
-    };
-    // The gradient of the bilinear interpolant: exact derivative of what the residual
-    // sees, so the Gauss-Newton model matches the cost.
-    let grad = |img: &[f32]| {
-        let dx_top = at(img, x0 + 1, y0) - at(img, x0, y0);
-        let dx_bottom = at(img, x0 + 1, y0 + 1) - at(img, x0, y0 + 1);
-        let dy_left = at(img, x0, y0 + 1) - at(img, x0, y0);
-        let dy_right = at(img, x0 + 1, y0 + 1) - at(img, x0 + 1, y0);
+    let i = y0 * w + x0;
+    let corners = |img: &[f32]| {
+        let (top, bottom) = (&img[i..i + 2], &img[i + w..i + w + 2]);
         [
-            dx_top * (1.0 - ay) + dx_bottom * ay,
-            dy_left * (1.0 - ax) + dy_right * ax,
+            f64::from(top[0]),
+            f64::from(top[1]),
+            f64::from(bottom[0]),
+            f64::from(bottom[1]),
         ]
     };
-    let corners = [
-        level.depth1[y0 * w + x0],
-        level.depth1[y0 * w + x0 + 1],
-        level.depth1[(y0 + 1) * w + x0],
-        level.depth1[(y0 + 1) * w + x0 + 1],
-    ];
-    let lo = corners.iter().copied().fold(f32::INFINITY, f32::min);
-    let hi = corners.iter().copied().fold(0.0f32, f32::max);
+    // The value of the bilinear interpolant and its exact gradient, so that the
+    // Gauss-Newton model matches the cost the residual sees.
+    let interpolate = |c: [f64; 4]| {
+        let top = c[0] + ax * (c[1] - c[0]);
+        let bottom = c[2] + ax * (c[3] - c[2]);
+        let value = top + ay * (bottom - top);
+        let dx = (c[1] - c[0]) + ay * ((c[3] - c[2]) - (c[1] - c[0]));
+        let dy = (c[2] - c[0]) + ax * ((c[3] - c[1]) - (c[2] - c[0]));
+        (value, [dx, dy])
+    };
+    let (gray, gray_grad) = interpolate(corners(&level.gray1));
+    let d = corners(&level.depth1);
+    let lo = d[0].min(d[1]).min(d[2]).min(d[3]);
+    let hi = d[0].max(d[1]).max(d[2]).max(d[3]);
     // Across a depth edge the interpolated depth belongs to neither surface.
-    let depth =
-        (lo > 0.0 && hi <= 1.05 * lo).then(|| (lerp(&level.depth1, x0, y0), grad(&level.depth1)));
+    let depth = (lo > 0.0 && hi <= 1.05 * lo).then(|| interpolate(d));
     Some(Warped {
-        gray: lerp(&level.gray1, x0, y0),
-        gray_grad: grad(&level.gray1),
+        gray,
+        gray_grad,
         depth,
     })
 }
@@ -560,6 +565,10 @@ fn linearise_chunk(
     lin
 }
 
+/// A step shorter than this (metres and radians together: 10 µm, 0.0006°) changes no
+/// motion field measurably; the level has converged.
+const MIN_STEP: f64 = 1e-5;
+
 /// Damped Gauss-Newton at one level from `pose`; returns the pose and the steps taken.
 fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) -> (Se3, usize) {
     let mut pose = *init;
@@ -575,7 +584,7 @@ fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) ->
             }
             let step = a.cholesky().map(|c| c.solve(&(-lin.gradient)));
             if let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) {
-                if step.norm() < 1e-10 {
+                if step.norm() < MIN_STEP {
                     return (pose, iterations);
                 }
                 let candidate = retract(&pose, &step);
@@ -596,7 +605,7 @@ fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) ->
         pose = candidate;
         lin = next;
         lambda = if lambda < 1e-3 { 0.0 } else { lambda / 10.0 };
-        if decrease <= 1e-6 * previous {
+        if decrease <= 1e-4 * previous {
             break;
         }
     }

@@ -64,7 +64,7 @@ fn recovers_the_camera_motion_from_a_perturbed_start_with_the_rigidity() {
     );
     // Static pixels that the panel covers in frame t+1 or that leave the image disagree.
     assert!(r.inlier_fraction > 0.7, "{}", r.inlier_fraction);
-    assert!(r.pixels_used > 5_000 && r.iterations >= 3, "{r:?}");
+    assert!(r.pixels_used > 2_000 && r.iterations >= 3, "{r:?}");
 }
 
 #[test]
