@@ -30,8 +30,9 @@
 use nalgebra::{Matrix3, Matrix6, Point3, Vector3, Vector6};
 use rayon::prelude::*;
 
-use super::gauss_newton::retract;
+use super::gauss_newton::{minimise, NormalEquations, Stopping};
 use super::masks::is_rigid;
+use super::{check_size, RefineError};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, DepthImage, Mask};
 
@@ -113,30 +114,9 @@ pub struct DirectResult {
     pub iterations: usize,
 }
 
-/// Why the alignment could not run at all.
-#[derive(Clone, Debug, thiserror::Error, PartialEq)]
-pub enum DirectError {
-    /// An input image's size differs from frame t's depth.
-    #[error("{what} is {found:?} pixels but the frame-t depth is {expected:?}")]
-    SizeMismatch {
-        /// Which input.
-        what: &'static str,
-        /// `(width, height)` of the frame-t depth.
-        expected: (usize, usize),
-        /// `(width, height)` of the offending input.
-        found: (usize, usize),
-    },
-    /// Focal lengths not positive or parameters not finite.
-    #[error("invalid camera intrinsics {0:?}")]
-    InvalidIntrinsics(Intrinsics),
-    /// A setting out of range.
-    #[error("invalid dense-alignment setting: {0}")]
-    InvalidConfig(&'static str),
-}
-
 impl DirectConfig {
-    fn validate(&self) -> Result<(), DirectError> {
-        let bad = |why| Err(DirectError::InvalidConfig(why));
+    fn validate(&self) -> Result<(), RefineError> {
+        let bad = |why| Err(RefineError::InvalidConfig(why));
         if self.levels == 0 || self.max_pixels_per_level == 0 {
             return bad("levels and max_pixels_per_level must be at least 1");
         }
@@ -154,36 +134,19 @@ impl DirectConfig {
 }
 
 impl DirectInput<'_> {
-    fn validate(&self) -> Result<(), DirectError> {
+    fn validate(&self) -> Result<(), RefineError> {
         if !self.intrinsics.is_valid() {
-            return Err(DirectError::InvalidIntrinsics(self.intrinsics));
+            return Err(RefineError::InvalidIntrinsics(self.intrinsics));
         }
         let expected = (self.depth0_m.width, self.depth0_m.height);
-        let check = |what, size: (usize, usize)| {
-            if size == expected {
-                Ok(())
-            } else {
-                Err(DirectError::SizeMismatch {
-                    what,
-                    expected,
-                    found: size,
-                })
-            }
-        };
-        check("frame-t colour", (self.color0.width, self.color0.height))?;
-        check(
-            "frame-(t+1) colour",
-            (self.color1.width, self.color1.height),
-        )?;
-        check(
-            "frame-(t+1) depth",
-            (self.depth1_m.width, self.depth1_m.height),
-        )?;
+        check_size("frame-t colour", self.color0, expected)?;
+        check_size("frame-(t+1) colour", self.color1, expected)?;
+        check_size("frame-(t+1) depth", self.depth1_m, expected)?;
         if let Some(m) = self.rigidity0 {
-            check("frame-t rigidity", (m.width, m.height))?;
+            check_size("frame-t rigidity", m, expected)?;
         }
         if let Some(m) = self.occlusion {
-            check("occlusion", (m.width, m.height))?;
+            check_size("occlusion", m, expected)?;
         }
         Ok(())
     }
@@ -568,47 +531,29 @@ fn linearise_chunk(
 /// A step shorter than this (metres and radians together: 10 µm, 0.0006°) changes no
 /// motion field measurably; the level has converged.
 const MIN_STEP: f64 = 1e-5;
+/// A step that lowers the robust cost by less than this fraction ends the level.
+const RELATIVE_DECREASE: f64 = 1e-4;
 
-/// Damped Gauss-Newton at one level from `pose`; returns the pose and the steps taken.
-fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) -> (Se3, usize) {
-    let mut pose = *init;
-    let mut lin = linearise(cfg, level, pts, &pose);
-    let mut lambda = 0.0f64;
-    let mut iterations = 0;
-    while iterations < cfg.max_iterations {
-        let mut accepted = None;
-        while lambda <= 1e4 {
-            let mut a = lin.hessian;
-            for d in 0..6 {
-                a[(d, d)] += lambda * lin.hessian[(d, d)].max(1e-9) + 1e-12;
-            }
-            let step = a.cholesky().map(|c| c.solve(&(-lin.gradient)));
-            if let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) {
-                if step.norm() < MIN_STEP {
-                    return (pose, iterations);
-                }
-                let candidate = retract(&pose, &step);
-                let next = linearise(cfg, level, pts, &candidate);
-                if next.cost <= lin.cost {
-                    accepted = Some((candidate, next));
-                    break;
-                }
-            }
-            lambda = if lambda == 0.0 { 1e-4 } else { lambda * 10.0 };
-        }
-        let Some((candidate, next)) = accepted else {
-            break;
-        };
-        iterations += 1;
-        let decrease = lin.cost - next.cost;
-        let previous = lin.cost;
-        pose = candidate;
-        lin = next;
-        lambda = if lambda < 1e-3 { 0.0 } else { lambda / 10.0 };
-        if decrease <= 1e-4 * previous {
-            break;
-        }
+impl NormalEquations for Linearisation {
+    fn cost(&self) -> f64 {
+        self.cost
     }
+    fn hessian(&self) -> &Matrix6<f64> {
+        &self.hessian
+    }
+    fn gradient(&self) -> &Vector6<f64> {
+        &self.gradient
+    }
+}
+
+/// Damped Gauss-Newton at one level from `init`; returns the pose and the steps taken.
+fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) -> (Se3, usize) {
+    let stopping = Stopping {
+        max_iterations: cfg.max_iterations,
+        relative_decrease: RELATIVE_DECREASE,
+        min_step: MIN_STEP,
+    };
+    let (pose, _, iterations) = minimise(init, &stopping, |pose| linearise(cfg, level, pts, pose));
     (pose, iterations)
 }
 
@@ -618,7 +563,7 @@ pub fn align(
     cfg: &DirectConfig,
     input: &DirectInput<'_>,
     init: &Se3,
-) -> Result<DirectResult, DirectError> {
+) -> Result<DirectResult, RefineError> {
     cfg.validate()?;
     input.validate()?;
     let levels = pyramid(cfg, input);

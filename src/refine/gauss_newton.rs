@@ -208,40 +208,74 @@ fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64
 }
 
 /// `exp(ξ) · pose` for `ξ = (v, ω)` (a retraction on SE(3), exact to first order).
-pub(super) fn retract(pose: &Se3, step: &Vector6<f64>) -> Se3 {
+fn retract(pose: &Se3, step: &Vector6<f64>) -> Se3 {
     let v = Vector3::new(step[0], step[1], step[2]);
     let w = Vector3::new(step[3], step[4], step[5]);
     Se3::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(w)) * pose
 }
 
-/// Minimises `Σ ρ(|π(C1 p₀) − u₁|)` over C1 from `init`.
-pub fn solve(
-    k: &Intrinsics,
-    obs: &[Observation],
+/// What a Levenberg-Marquardt step needs of a linearisation at a pose.
+pub(super) trait NormalEquations {
+    /// Robust cost at the pose.
+    fn cost(&self) -> f64;
+    /// Gauss-Newton approximation `Jᵀ W J` of the Hessian.
+    fn hessian(&self) -> &Matrix6<f64>;
+    /// Gradient `Jᵀ W r`.
+    fn gradient(&self) -> &Vector6<f64>;
+}
+
+impl NormalEquations for Linearisation {
+    fn cost(&self) -> f64 {
+        self.cost
+    }
+    fn hessian(&self) -> &Matrix6<f64> {
+        &self.hessian
+    }
+    fn gradient(&self) -> &Vector6<f64> {
+        &self.gradient
+    }
+}
+
+/// When [`minimise`] stops.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Stopping {
+    /// Accepted steps at most.
+    pub max_iterations: usize,
+    /// Stop when a step lowers the cost by less than this fraction.
+    pub relative_decrease: f64,
+    /// Stop when a step is shorter than this (metres and radians together).
+    pub min_step: f64,
+}
+
+/// Gauss-Newton on the left perturbation `C1 ← exp(ξ) C1` from `init`: plain steps
+/// while they lower the cost, Levenberg-Marquardt damping (`λ · diag(H)`) when one does
+/// not. Returns the pose, its linearisation and the accepted steps.
+pub(super) fn minimise<L: NormalEquations>(
     init: &Se3,
-    settings: &SolverSettings,
-) -> Solution {
+    stopping: &Stopping,
+    linearise: impl Fn(&Se3) -> L,
+) -> (Se3, L, usize) {
     let mut pose = *init;
-    let mut lin = linearise(k, &pose, obs, settings.huber_k_px);
+    let mut lin = linearise(&pose);
     let mut lambda = 0.0f64;
     let mut iterations = 0;
-    while iterations < settings.max_iterations && lin.cost > 0.0 {
+    while iterations < stopping.max_iterations && lin.cost() > 0.0 {
         let mut accepted = None;
         while lambda <= MAX_LAMBDA {
-            let mut a = lin.hessian;
+            let mut a = *lin.hessian();
             for d in 0..6 {
                 // Damping scaled by the diagonal (as GTSAM's diagonalDamping), with a
                 // floor so that a zero diagonal entry is still damped.
-                a[(d, d)] += lambda * lin.hessian[(d, d)].max(1e-9);
+                a[(d, d)] += lambda * lin.hessian()[(d, d)].max(1e-9);
             }
-            let step = a.cholesky().map(|c| c.solve(&(-lin.gradient)));
+            let step = a.cholesky().map(|c| c.solve(&(-lin.gradient())));
             if let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) {
-                if step.norm() < MIN_STEP {
-                    break; // at the numerical floor: nothing left to gain
+                if step.norm() < stopping.min_step {
+                    break; // at the floor: nothing left to gain
                 }
                 let candidate = retract(&pose, &step);
-                let next = linearise(k, &candidate, obs, settings.huber_k_px);
-                if next.cost <= lin.cost {
+                let next = linearise(&candidate);
+                if next.cost() <= lin.cost() {
                     accepted = Some((candidate, next));
                     break;
                 }
@@ -252,15 +286,33 @@ pub fn solve(
             break; // no step decreases the cost: converged as far as it goes
         };
         iterations += 1;
-        let decrease = lin.cost - next.cost;
-        let previous_cost = lin.cost;
+        let decrease = lin.cost() - next.cost();
+        let previous_cost = lin.cost();
         pose = candidate;
         lin = next;
         lambda = if lambda < 1e-5 { 0.0 } else { lambda / 10.0 };
-        if decrease <= settings.relative_decrease * previous_cost {
+        if decrease <= stopping.relative_decrease * previous_cost {
             break;
         }
     }
+    (pose, lin, iterations)
+}
+
+/// Minimises `Σ ρ(|π(C1 p₀) − u₁|)` over C1 from `init`.
+pub fn solve(
+    k: &Intrinsics,
+    obs: &[Observation],
+    init: &Se3,
+    settings: &SolverSettings,
+) -> Solution {
+    let stopping = Stopping {
+        max_iterations: settings.max_iterations,
+        relative_decrease: settings.relative_decrease,
+        min_step: MIN_STEP,
+    };
+    let (pose, lin, iterations) = minimise(init, &stopping, |pose| {
+        linearise(k, pose, obs, settings.huber_k_px)
+    });
     Solution {
         cam1_from_cam0: pose,
         iterations,

@@ -131,7 +131,7 @@ fn inputs_of_the_wrong_size_and_bad_settings_are_errors() {
     let start = Se3::identity();
     assert!(matches!(
         align(&DirectConfig::default(), &inp, &start),
-        Err(DirectError::SizeMismatch {
+        Err(RefineError::SizeMismatch {
             what: "frame-(t+1) colour",
             ..
         })
@@ -142,7 +142,7 @@ fn inputs_of_the_wrong_size_and_bad_settings_are_errors() {
     };
     assert!(matches!(
         align(&cfg, &input(&s, &f0, &f1), &start),
-        Err(DirectError::InvalidConfig(_))
+        Err(RefineError::InvalidConfig(_))
     ));
 }
 
