@@ -30,7 +30,7 @@
 use nalgebra::{Matrix3, Matrix6, Point3, Vector3, Vector6};
 use rayon::prelude::*;
 
-use super::gauss_newton::{minimise, NormalEquations, Stopping};
+use super::gauss_newton::{minimise, Normal, Stopping};
 use super::masks::is_rigid;
 use super::{check_size, RefineError};
 use crate::camera::{Intrinsics, Se3};
@@ -418,21 +418,20 @@ fn tukey(r: f64, c: f64) -> (f64, f64) {
     }
 }
 
-/// Normal equations, robust cost and agreeing pixels of a pose.
-#[derive(Clone, Copy)]
+/// Normal equations and robust cost of a pose, and its agreeing pixels.
 struct Linearisation {
-    cost: f64,
-    hessian: Matrix6<f64>,
-    gradient: Vector6<f64>,
+    normal: Normal,
     inliers: usize,
 }
 
 impl Linearisation {
     fn zero() -> Self {
         Self {
-            cost: 0.0,
-            hessian: Matrix6::zeros(),
-            gradient: Vector6::zeros(),
+            normal: Normal {
+                cost: 0.0,
+                hessian: Matrix6::zeros(),
+                gradient: Vector6::zeros(),
+            },
             inliers: 0,
         }
     }
@@ -450,9 +449,9 @@ fn linearise(cfg: &DirectConfig, level: &Level, pts: &[Sample], pose: &Se3) -> L
         .collect();
     let mut total = Linearisation::zero();
     for p in &partial {
-        total.cost += p.cost;
-        total.hessian += p.hessian;
-        total.gradient += p.gradient;
+        total.normal.cost += p.normal.cost;
+        total.normal.hessian += p.normal.hessian;
+        total.normal.gradient += p.normal.gradient;
         total.inliers += p.inliers;
     }
     total
@@ -484,13 +483,13 @@ fn linearise_chunk(
     for s in pts {
         let q = rotation * s.p0.coords + translation;
         if q.z < 1e-6 {
-            lin.cost += outside;
+            lin.normal.cost += outside;
             continue;
         }
         let iz = 1.0 / q.z;
         let (u, v) = (k.fx * q.x * iz + k.cx, k.fy * q.y * iz + k.cy);
         let Some(warped) = sample_at(level, u, v) else {
-            lin.cost += outside;
+            lin.normal.cost += outside;
             continue;
         };
         // d(u, v)/dq for the pinhole projection.
@@ -504,27 +503,27 @@ fn linearise_chunk(
         };
         let r_gray = warped.gray - s.gray0;
         let (cost, weight) = tukey(r_gray, ci);
-        lin.cost += cost;
+        lin.normal.cost += cost;
         if weight > 0.0 {
             lin.inliers += 1;
             let g = du * warped.gray_grad[0] + dv * warped.gray_grad[1];
-            add(&jacobian(g), weight, r_gray, &mut lin.gradient);
+            add(&jacobian(g), weight, r_gray, &mut lin.normal.gradient);
         }
         match warped.depth {
             Some((depth, grad)) => {
                 let sigma = cfg.depth_sigma_m * q.z.max(1.0);
                 let r_depth = (depth - q.z) / sigma;
                 let (cost, weight) = tukey(r_depth, cz);
-                lin.cost += cost;
+                lin.normal.cost += cost;
                 if weight > 0.0 {
                     let g = (du * grad[0] + dv * grad[1] - Vector3::z()) / sigma;
-                    add(&jacobian(g), weight, r_depth, &mut lin.gradient);
+                    add(&jacobian(g), weight, r_depth, &mut lin.normal.gradient);
                 }
             }
-            None => lin.cost += cz * cz / 6.0,
+            None => lin.normal.cost += cz * cz / 6.0,
         }
     }
-    lin.hessian = Matrix6::from_fn(|a, b| upper[a.min(b)][a.max(b)]);
+    lin.normal.hessian = Matrix6::from_fn(|a, b| upper[a.min(b)][a.max(b)]);
     lin
 }
 
@@ -534,18 +533,6 @@ const MIN_STEP: f64 = 1e-5;
 /// A step that lowers the robust cost by less than this fraction ends the level.
 const RELATIVE_DECREASE: f64 = 1e-4;
 
-impl NormalEquations for Linearisation {
-    fn cost(&self) -> f64 {
-        self.cost
-    }
-    fn hessian(&self) -> &Matrix6<f64> {
-        &self.hessian
-    }
-    fn gradient(&self) -> &Vector6<f64> {
-        &self.gradient
-    }
-}
-
 /// Damped Gauss-Newton at one level from `init`; returns the pose and the steps taken.
 fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) -> (Se3, usize) {
     let stopping = Stopping {
@@ -553,7 +540,9 @@ fn solve_level(cfg: &DirectConfig, level: &Level, pts: &[Sample], init: &Se3) ->
         relative_decrease: RELATIVE_DECREASE,
         min_step: MIN_STEP,
     };
-    let (pose, _, iterations) = minimise(init, &stopping, |pose| linearise(cfg, level, pts, pose));
+    let (pose, _, iterations) = minimise(init, &stopping, |pose| {
+        linearise(cfg, level, pts, pose).normal
+    });
     (pose, iterations)
 }
 
@@ -599,7 +588,7 @@ pub fn align(
     let before = linearise(cfg, &levels[0], &finest, init);
     let after = linearise(cfg, &levels[0], &finest, &pose);
     let fraction = after.inliers as f64 / finest.len() as f64;
-    if after.cost < before.cost && fraction >= cfg.min_inlier_fraction {
+    if after.normal.cost < before.normal.cost && fraction >= cfg.min_inlier_fraction {
         Ok(DirectResult {
             cam1_from_cam0: pose,
             accepted: true,

@@ -132,22 +132,25 @@ pub fn residual_px(k: &Intrinsics, cam1_from_cam0: &Se3, obs: &Observation) -> f
 }
 
 /// Robust cost and IRLS normal equations `(H, g)` at a pose.
-struct Linearisation {
-    cost: f64,
-    hessian: Matrix6<f64>,
-    gradient: Vector6<f64>,
+pub(super) struct Normal {
+    /// Robust cost at the pose.
+    pub(super) cost: f64,
+    /// Gauss-Newton approximation `Jᵀ W J` of the Hessian.
+    pub(super) hessian: Matrix6<f64>,
+    /// Gradient `Jᵀ W r`.
+    pub(super) gradient: Vector6<f64>,
 }
 
 /// Observations per partial sum of the normal equations. Fixed, so that the chunks
 /// (summed in parallel) and their order of addition never depend on the thread count.
 const CHUNK: usize = 512;
 
-fn linearise(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> Linearisation {
-    let partial: Vec<Linearisation> = obs
+fn linearise(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> Normal {
+    let partial: Vec<Normal> = obs
         .par_chunks(CHUNK)
         .map(|chunk| linearise_chunk(k, pose, chunk, huber_k))
         .collect();
-    let mut total = Linearisation {
+    let mut total = Normal {
         cost: 0.0,
         hessian: Matrix6::zeros(),
         gradient: Vector6::zeros(),
@@ -160,9 +163,9 @@ fn linearise(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> L
     total
 }
 
-fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> Linearisation {
+fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> Normal {
     let projector = Projector::new(k, pose);
-    let mut lin = Linearisation {
+    let mut lin = Normal {
         cost: 0.0,
         hessian: Matrix6::zeros(),
         gradient: Vector6::zeros(),
@@ -214,28 +217,6 @@ fn retract(pose: &Se3, step: &Vector6<f64>) -> Se3 {
     Se3::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(w)) * pose
 }
 
-/// What a Levenberg-Marquardt step needs of a linearisation at a pose.
-pub(super) trait NormalEquations {
-    /// Robust cost at the pose.
-    fn cost(&self) -> f64;
-    /// Gauss-Newton approximation `Jᵀ W J` of the Hessian.
-    fn hessian(&self) -> &Matrix6<f64>;
-    /// Gradient `Jᵀ W r`.
-    fn gradient(&self) -> &Vector6<f64>;
-}
-
-impl NormalEquations for Linearisation {
-    fn cost(&self) -> f64 {
-        self.cost
-    }
-    fn hessian(&self) -> &Matrix6<f64> {
-        &self.hessian
-    }
-    fn gradient(&self) -> &Vector6<f64> {
-        &self.gradient
-    }
-}
-
 /// When [`minimise`] stops.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct Stopping {
@@ -250,32 +231,32 @@ pub(super) struct Stopping {
 /// Gauss-Newton on the left perturbation `C1 ← exp(ξ) C1` from `init`: plain steps
 /// while they lower the cost, Levenberg-Marquardt damping (`λ · diag(H)`) when one does
 /// not. Returns the pose, its linearisation and the accepted steps.
-pub(super) fn minimise<L: NormalEquations>(
+pub(super) fn minimise(
     init: &Se3,
     stopping: &Stopping,
-    linearise: impl Fn(&Se3) -> L,
-) -> (Se3, L, usize) {
+    linearise: impl Fn(&Se3) -> Normal,
+) -> (Se3, Normal, usize) {
     let mut pose = *init;
     let mut lin = linearise(&pose);
     let mut lambda = 0.0f64;
     let mut iterations = 0;
-    while iterations < stopping.max_iterations && lin.cost() > 0.0 {
+    while iterations < stopping.max_iterations && lin.cost > 0.0 {
         let mut accepted = None;
         while lambda <= MAX_LAMBDA {
-            let mut a = *lin.hessian();
+            let mut a = lin.hessian;
             for d in 0..6 {
                 // Damping scaled by the diagonal (as GTSAM's diagonalDamping), with a
                 // floor so that a zero diagonal entry is still damped.
-                a[(d, d)] += lambda * lin.hessian()[(d, d)].max(1e-9);
+                a[(d, d)] += lambda * lin.hessian[(d, d)].max(1e-9);
             }
-            let step = a.cholesky().map(|c| c.solve(&(-lin.gradient())));
+            let step = a.cholesky().map(|c| c.solve(&(-lin.gradient)));
             if let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) {
                 if step.norm() < stopping.min_step {
                     break; // at the floor: nothing left to gain
                 }
                 let candidate = retract(&pose, &step);
                 let next = linearise(&candidate);
-                if next.cost() <= lin.cost() {
+                if next.cost <= lin.cost {
                     accepted = Some((candidate, next));
                     break;
                 }
@@ -286,8 +267,8 @@ pub(super) fn minimise<L: NormalEquations>(
             break; // no step decreases the cost: converged as far as it goes
         };
         iterations += 1;
-        let decrease = lin.cost() - next.cost();
-        let previous_cost = lin.cost();
+        let decrease = lin.cost - next.cost;
+        let previous_cost = lin.cost;
         pose = candidate;
         lin = next;
         lambda = if lambda < 1e-5 { 0.0 } else { lambda / 10.0 };
