@@ -50,8 +50,11 @@ pub struct VerifyConfig {
     /// For the second refinement, a pixel whose optical flow is within this of its
     /// ego-motion flow is rigid, px (generous: more static points, better conditioned).
     pub rigid_below_px: f32,
-    /// For the output mask, the same test with a stricter threshold, px (a slowly moving
-    /// object stays "moving" in the output unless its flow really matches the camera's).
+    /// For the output mask, the same test with a much stricter threshold, px: DIS flow on
+    /// a slowly moving object is often within half a pixel of the ego-motion flow, so a
+    /// loose threshold hands the network's moving pixels back to the static class
+    /// (0.5 px turned 18-43 % of the movers rigid on held-out `high` logs; 0.1 px keeps
+    /// the network's call there).
     pub output_rigid_below_px: f32,
     /// A pixel called rigid whose flow differs from its ego-motion flow by more than
     /// this is moving, px.
@@ -62,7 +65,7 @@ impl Default for VerifyConfig {
     fn default() -> Self {
         Self {
             rigid_below_px: 1.0,
-            output_rigid_below_px: 0.5,
+            output_rigid_below_px: 0.1,
             moving_above_px: 3.0,
         }
     }
