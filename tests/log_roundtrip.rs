@@ -216,3 +216,53 @@ fn writing_is_deterministic() {
     }
     assert!(bytes[0] == bytes[1]);
 }
+
+/// What an iterator over a log yields: each message as (topic, log time, payload
+/// length), each damage as its message.
+fn listing(iter: rigidflow::log::reader::MessageIter) -> Vec<Result<(String, u64, usize), String>> {
+    iter.map(|m| {
+        m.map(|m| (m.channel.topic.clone(), m.log_time, m.data.len()))
+            .map_err(|e| e.to_string())
+    })
+    .collect()
+}
+
+/// Reading ahead (the scan's several chunks at a time on the pool) yields exactly what
+/// reading one chunk at a time does, in the same order, on an intact log and on one with
+/// a damaged chunk in the middle (the damage at the same place, the chunks after it
+/// still read), with three worker threads so that batches really are parallel.
+#[test]
+fn reading_ahead_yields_the_same_messages_and_damage_as_reading_one_chunk_at_a_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("high.mcap");
+    // 320×240: large enough for several chunks.
+    synth_ok(&log, ("high", "3", "9"), ("320", "240"), &[]);
+    let damaged = dir.path().join("damaged.mcap");
+    let mut bytes = std::fs::read(&log).unwrap();
+    let at = bytes.len() * 2 / 5;
+    for b in &mut bytes[at..at + 64] {
+        *b ^= 0x5a;
+    }
+    std::fs::write(&damaged, &bytes).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(3)
+        .build()
+        .unwrap();
+    for (path, expect_damage) in [(&log, false), (&damaged, true)] {
+        let reader = LogReader::open(path).unwrap();
+        let one_by_one = listing(reader.messages().unwrap());
+        let ahead = pool.install(|| listing(reader.messages_read_ahead().unwrap()));
+        assert_eq!(one_by_one, ahead, "{}", path.display());
+        let errors = ahead.iter().filter(|m| m.is_err()).count();
+        assert_eq!(
+            errors > 0,
+            expect_damage,
+            "{}: {errors} errors",
+            path.display()
+        );
+        // Messages after the damage were read too.
+        let last_ok = ahead.iter().rposition(|m| m.is_ok()).unwrap();
+        let first_err = ahead.iter().position(|m| m.is_err());
+        assert!(first_err.is_none_or(|e| e < last_ok), "{}", path.display());
+    }
+}

@@ -44,6 +44,8 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         .clone()
         .unwrap_or_else(|| default_output(&input));
     let stop = interrupt_flag()?;
+    // Before the scan, which decompresses on the pool too.
+    set_threads(args.pipeline.threads)?;
     let reader = LogReader::open(&input)?;
     let bar = super::progress_bar(reader.message_count_hint().unwrap_or(0), "scanning");
     let log = scan(&reader, |n| bar.set_position(n))?;
@@ -65,7 +67,6 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         })?;
     let skipped_messages = super::report_unreadable(&log);
     let pipeline = &args.pipeline;
-    set_threads(pipeline.threads)?;
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
     // Opened before any output exists, so a refused transport leaves nothing behind.
     let transport = if args.processes {

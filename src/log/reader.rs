@@ -8,7 +8,8 @@
 
 use std::borrow::Cow;
 use std::fs::File;
-use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::io::{BufReader, Read, Seek};
+use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -134,6 +135,17 @@ impl LogReader {
 
     /// Streams every message. After an error the iterator ends.
     pub fn messages(&self) -> Result<MessageIter, LogError> {
+        self.open_messages(false)
+    }
+
+    /// [`Self::messages`], decompressing the chunks of an indexed log several at a time on
+    /// the rayon pool: for a pass that has the cores to itself (the scan before a run),
+    /// not for a reader that feeds stages busy on the same pool.
+    pub fn messages_read_ahead(&self) -> Result<MessageIter, LogError> {
+        self.open_messages(true)
+    }
+
+    fn open_messages(&self, read_ahead: bool) -> Result<MessageIter, LogError> {
         let file = File::open(&self.path).map_err(|cause| LogError::Io {
             path: self.path.clone(),
             cause,
@@ -149,6 +161,8 @@ impl LogReader {
                     file,
                     channels: summary.channels.clone(),
                     current: Vec::new().into_iter(),
+                    ahead: std::collections::VecDeque::new(),
+                    read_ahead,
                     max_record_bytes: self.max_record_bytes,
                 }
             }
@@ -234,6 +248,10 @@ enum Inner {
         channels: std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
         /// Messages of the chunk being read.
         current: std::vec::IntoIter<Message<'static>>,
+        /// Chunks read ahead (in parallel), in reading order, with their outcome.
+        ahead: std::collections::VecDeque<(ChunkIndex, ChunkRead)>,
+        /// Read several chunks at once (see [`LogReader::messages_read_ahead`]).
+        read_ahead: bool,
         max_record_bytes: usize,
     },
     Linear(Box<mcap::io::MessageReader<CountingReader<BufReader<File>>>>),
@@ -275,6 +293,8 @@ impl MessageIter {
                 file,
                 channels,
                 current,
+                ahead,
+                read_ahead,
                 max_record_bytes,
             } = &mut self.inner
             else {
@@ -283,13 +303,34 @@ impl MessageIter {
             if let Some(m) = current.next() {
                 return Some(Ok(m));
             }
-            let index = chunks.pop()?;
-            match read_chunk(file, &index, channels, *max_record_bytes) {
+            if ahead.is_empty() {
+                // With read-ahead, read and decompress as many chunks at once as there are
+                // worker threads (positional reads on one file); they are served in order,
+                // so the messages and the damage reported are what a one-by-one read gives.
+                let batch = if *read_ahead {
+                    rayon::current_num_threads().clamp(1, 8)
+                } else {
+                    1
+                };
+                let next: Vec<ChunkIndex> = (0..batch).filter_map(|_| chunks.pop()).collect();
+                let (file, channels, max) = (&*file, &*channels, *max_record_bytes);
+                let read: Vec<ChunkRead> = if next.len() > 1 {
+                    use rayon::prelude::*;
+                    next.par_iter()
+                        .map(|index| read_chunk(file, index, channels, max))
+                        .collect()
+                } else {
+                    next.iter()
+                        .map(|index| read_chunk(file, index, channels, max))
+                        .collect()
+                };
+                ahead.extend(next.into_iter().zip(read));
+            }
+            let (index, read) = ahead.pop_front()?;
+            match read {
                 Ok((messages, bytes)) => {
                     self.bytes_read.fetch_add(bytes, Ordering::Relaxed);
-                    if let Inner::Indexed { current, .. } = &mut self.inner {
-                        *current = messages.into_iter();
-                    }
+                    *current = messages.into_iter();
                 }
                 Err(detail) => {
                     // The summary's chunk index locates the chunks after this one, so
@@ -306,14 +347,17 @@ impl MessageIter {
     }
 }
 
+/// A chunk's messages and the bytes read, or why it could not be read.
+type ChunkRead = Result<(Vec<Message<'static>>, u64), String>;
+
 /// Reads one chunk record through its index entry, checks its CRC and returns its
 /// messages in file order and the bytes read.
 fn read_chunk(
-    file: &mut File,
+    file: &File,
     index: &ChunkIndex,
     channels: &std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
     max_record_bytes: usize,
-) -> Result<(Vec<Message<'static>>, u64), String> {
+) -> ChunkRead {
     let too_big = |n: u64| n > max_record_bytes as u64;
     if index.chunk_length < 9 || too_big(index.chunk_length) || too_big(index.uncompressed_size) {
         return Err(format!(
@@ -322,8 +366,7 @@ fn read_chunk(
         ));
     }
     let mut record = vec![0u8; index.chunk_length as usize];
-    file.seek(SeekFrom::Start(index.chunk_start_offset))
-        .and_then(|_| file.read_exact(&mut record))
+    file.read_exact_at(&mut record, index.chunk_start_offset)
         .map_err(|e| format!("cannot read {} bytes: {e}", index.chunk_length))?;
     if record[0] != mcap::records::op::CHUNK {
         return Err(format!(

@@ -185,7 +185,7 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
     let mut unreadable = Vec::new();
     let mut damage = None;
     let mut ordinal = 0u64;
-    let mut iter = reader.messages()?;
+    let mut iter = reader.messages_read_ahead()?;
     for item in iter.by_ref() {
         let message = match item {
             Ok(m) => m,
