@@ -1,5 +1,6 @@
 //! The per-pair stages after flow and rigidity are known: pose refinement (paper section
-//! 4.2, or a baseline) and composition (equations 3-5). Pure: frames, flows and masks in,
+//! 4.2, or a baseline), the dense RGB-D alignment that follows it (`refine::direct`, not
+//! in the paper) and composition (equations 3-5). Pure: frames, flows and masks in,
 //! camera motion, motion fields and statistics out.
 
 use crate::camera::Se3;

@@ -153,7 +153,7 @@ impl DirectInput<'_> {
 }
 
 /// One pyramid level of both frames: frame t as intensity, depth and support; frame t+1
-/// as intensity and depth with their central-difference gradients.
+/// as intensity and depth (sampled bilinearly, with the interpolant's gradient).
 struct Level {
     width: usize,
     height: usize,
@@ -356,14 +356,15 @@ fn samples(level: &Level, max_pixels: usize) -> Vec<Sample> {
     out
 }
 
-/// Bilinear sample of intensity and its gradient, and of depth and its gradient when the
-/// four depths around the point are valid; `None` outside the interior of the image.
+/// Frame t+1 at a warped point: intensity and its gradient, and depth and its gradient
+/// when the four depths around the point are valid and agree.
 struct Warped {
     gray: f64,
     gray_grad: [f64; 2],
     depth: Option<(f64, [f64; 2])>,
 }
 
+/// Bilinear sample of frame t+1 at `(u, v)`; `None` outside the image's interior.
 fn sample_at(level: &Level, u: f64, v: f64) -> Option<Warped> {
     let (w, h) = (level.width, level.height);
     // One pixel of margin on each side.
