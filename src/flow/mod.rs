@@ -13,7 +13,7 @@ pub mod consistency;
 mod densify;
 pub mod dis;
 pub mod flo;
-mod gray;
+pub(crate) mod gray;
 mod par;
 mod patch_search;
 mod simd;

@@ -34,6 +34,7 @@ use super::gauss_newton::{minimise, Normal, Stopping};
 use super::masks::is_rigid;
 use super::{check_size, RefineError};
 use crate::camera::{Intrinsics, Se3};
+use crate::flow::gray::to_gray;
 use crate::frame::{ColorImage, DepthImage, Mask};
 
 /// Settings of the dense alignment; [`Default`] gives the values the pose stage uses.
@@ -165,13 +166,9 @@ struct Level {
     depth1: Vec<f32>,
 }
 
-/// Grey value (BT.601 luma) of each pixel, 0-255.
+/// Grey value of each pixel, 0-255: the flow's BT.601 luma (OpenCV's `cvtColor`).
 fn gray(image: &ColorImage) -> Vec<f32> {
-    image
-        .data
-        .iter()
-        .map(|&[r, g, b]| 0.299 * f32::from(r) + 0.587 * f32::from(g) + 0.114 * f32::from(b))
-        .collect()
+    to_gray(image).data.iter().map(|&v| f32::from(v)).collect()
 }
 
 /// The 5-tap binomial blur `[1 4 6 4 1] / 16` along rows and then columns (σ ≈ 1 px),
