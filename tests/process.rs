@@ -209,42 +209,65 @@ fn oracle_mode_without_ground_truth_is_a_clear_error() {
     assert!(!out.exists());
 }
 
-/// Real data: on the static Redwood scene, DIS flow + refinement recovers the camera
-/// motion that trajectory.log gives (camera-to-world poses, imported to /tf), every pair.
+/// Third-party data: on the static Redwood scene (Open3D's test data: JPEG colour, 16-bit
+/// depth), DIS flow + refinement recovers the camera motion that trajectory.log gives
+/// (camera-to-world poses, imported to /tf) on every pair within 5 mm / 0.2°, and the
+/// dense alignment after it within 1 mm / 0.03° and at least twice as close on average
+/// (measured: 1.35-1.65 mm flow-only, 0.21-0.45 mm with the alignment).
 #[test]
 fn redwood_camera_motion_matches_the_trajectory() {
     use rigidflow::log::aux::{AuxMessage, AuxReader};
     use rigidflow::log::{rgbd::scan, topics, LogReader};
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("rw.mcap");
-    let out = dir.path().join("rw-out.mcap");
     import_ok("redwood", "redwood-static", &log, &[]);
-    process_ok(&log, &out, &["--flow", "dis", "--rigidity", "none"]);
     let reader = LogReader::open(&log).unwrap();
     let poses = scan(&reader, |_| {}).unwrap().transforms;
     assert_eq!(poses.len(), 5);
-    let out_reader = LogReader::open(&out).unwrap();
-    let mut aux = AuxReader::new(&out_reader, &[topics::CAMERA_MOTION]).unwrap();
-    for w in poses.windows(2) {
-        let truth = w[1].parent_from_child.inverse() * w[0].parent_from_child;
-        let Some(AuxMessage::Transform(est)) =
-            aux.take(topics::CAMERA_MOTION, w[0].stamp_ns).unwrap()
-        else {
-            panic!("no camera motion at {}", w[0].stamp_ns)
-        };
-        let err = truth.inverse() * est;
-        let (t_mm, r_deg) = (
-            err.translation.vector.norm() * 1e3,
-            err.rotation.angle().to_degrees(),
-        );
-        eprintln!(
-            "pair at {}: true motion {:.1} mm {:.3}°, error {t_mm:.2} mm {r_deg:.4}°",
-            w[0].stamp_ns,
-            truth.translation.vector.norm() * 1e3,
-            truth.rotation.angle().to_degrees()
-        );
-        assert!(t_mm < 5.0 && r_deg < 0.2, "error {t_mm} mm {r_deg}°");
+    // Per configuration: (extra flags, bound in mm, bound in degrees) → mean error, mm.
+    let mut mean_mm = Vec::new();
+    for (extra, max_mm, max_deg) in [
+        (&["--no-dense-alignment"][..], 5.0, 0.2),
+        (&[][..], 1.0, 0.03),
+    ] {
+        let out = dir.path().join("rw-out.mcap");
+        let args = [&["--flow", "dis", "--rigidity", "none"][..], extra].concat();
+        process_ok(&log, &out, &args);
+        let out_reader = LogReader::open(&out).unwrap();
+        let mut aux = AuxReader::new(&out_reader, &[topics::CAMERA_MOTION]).unwrap();
+        let mut sum_mm = 0.0;
+        for w in poses.windows(2) {
+            let truth = w[1].parent_from_child.inverse() * w[0].parent_from_child;
+            let Some(AuxMessage::Transform(est)) =
+                aux.take(topics::CAMERA_MOTION, w[0].stamp_ns).unwrap()
+            else {
+                panic!("no camera motion at {}", w[0].stamp_ns)
+            };
+            let err = truth.inverse() * est;
+            let (t_mm, r_deg) = (
+                err.translation.vector.norm() * 1e3,
+                err.rotation.angle().to_degrees(),
+            );
+            eprintln!(
+                "{extra:?} pair at {}: true motion {:.1} mm {:.3}°, error {t_mm:.2} mm {r_deg:.4}°",
+                w[0].stamp_ns,
+                truth.translation.vector.norm() * 1e3,
+                truth.rotation.angle().to_degrees()
+            );
+            assert!(
+                t_mm < max_mm && r_deg < max_deg,
+                "{extra:?}: error {t_mm} mm {r_deg}°"
+            );
+            sum_mm += t_mm;
+        }
+        mean_mm.push(sum_mm / 4.0);
     }
+    assert!(
+        mean_mm[1] < 0.5 * mean_mm[0],
+        "alignment {} mm vs flow-only {} mm",
+        mean_mm[1],
+        mean_mm[0]
+    );
 }
 
 /// Oracle mode: on static, visible pixels the ego-motion flow that process writes equals
