@@ -155,3 +155,24 @@ fn tukey_is_flat_beyond_the_cut_off_and_smooth_at_zero() {
     assert_eq!(tukey(4.0, 4.0), (16.0 / 6.0, 0.0));
     assert_eq!(tukey(-40.0, 4.0), (16.0 / 6.0, 0.0));
 }
+
+#[test]
+fn images_too_small_to_align_keep_the_starting_pose() {
+    // Proves tiny and empty images neither panic nor move the pose: too few pixels.
+    let start = Se3::new(Vector3::new(0.01, 0.0, 0.0), Vector3::zeros());
+    for (w, h) in [(0, 0), (0, 7), (1, 1), (3, 2), (5, 40)] {
+        let color = ColorImage::filled(w, h, [90; 3]);
+        let depth = DepthImage::filled(w, h, 2.0);
+        let inp = DirectInput {
+            intrinsics: Intrinsics::new(50.0, 50.0, 1.0, 1.0),
+            color0: &color,
+            color1: &color,
+            depth0_m: &depth,
+            depth1_m: &depth,
+            rigidity0: None,
+            occlusion: None,
+        };
+        let r = align(&DirectConfig::default(), &inp, &start).unwrap();
+        assert!(!r.accepted && r.cam1_from_cam0 == start, "{w}×{h}: {r:?}");
+    }
+}
