@@ -320,6 +320,8 @@ impl MessageIter {
                         .map(|index| read_chunk(file, index, channels, max))
                         .collect()
                 } else {
+                    // One chunk is read on this thread: the pipeline's reader must not
+                    // queue behind the stages' work on the pool.
                     next.iter()
                         .map(|index| read_chunk(file, index, channels, max))
                         .collect()

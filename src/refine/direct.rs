@@ -206,66 +206,52 @@ fn blur_lines(values: &[f32], n: usize, lines: usize, step: usize, line_step: us
     out
 }
 
-/// Half-size means of 2×2 blocks (odd last rows and columns dropped).
-fn half(values: &[f32], width: usize, height: usize) -> Vec<f32> {
+/// Half-size image: each 2×2 block (odd last rows and columns dropped) reduced to one
+/// value by `reduce`, given the block as [top-left, top-right, bottom-left, bottom-right].
+fn half<T: Copy, U>(
+    values: &[T],
+    width: usize,
+    height: usize,
+    reduce: impl Fn([T; 4]) -> U,
+) -> Vec<U> {
     let (w, h) = (width / 2, height / 2);
     let mut out = Vec::with_capacity(w * h);
     for y in 0..h {
         let (r0, r1) = (2 * y * width, (2 * y + 1) * width);
         for x in 0..w {
-            let s = values[r0 + 2 * x]
-                + values[r0 + 2 * x + 1]
-                + values[r1 + 2 * x]
-                + values[r1 + 2 * x + 1];
-            out.push(0.25 * s);
+            out.push(reduce([
+                values[r0 + 2 * x],
+                values[r0 + 2 * x + 1],
+                values[r1 + 2 * x],
+                values[r1 + 2 * x + 1],
+            ]));
         }
     }
     out
 }
 
-/// Half-size depth: the mean of a 2×2 block whose four depths are valid and within 5 %
-/// of each other, else 0 (a block across a depth edge has no single depth).
+/// True when four neighbouring depths are valid and within 5 % of each other: one
+/// surface, so a mean or an interpolation of them is a depth of that surface (across a
+/// depth edge it belongs to neither).
+fn one_surface(d: [f32; 4]) -> bool {
+    let lo = d[0].min(d[1]).min(d[2]).min(d[3]);
+    let hi = d[0].max(d[1]).max(d[2]).max(d[3]);
+    lo > 0.0 && lo.is_finite() && hi <= 1.05 * lo
+}
+
+fn mean4(v: [f32; 4]) -> f32 {
+    0.25 * (v[0] + v[1] + v[2] + v[3])
+}
+
+/// Half-size depth: the mean of a block on [`one_surface`], else 0 (invalid).
 fn half_depth(depth: &[f32], width: usize, height: usize) -> Vec<f32> {
-    let (w, h) = (width / 2, height / 2);
-    let mut out = Vec::with_capacity(w * h);
-    for y in 0..h {
-        let (r0, r1) = (2 * y * width, (2 * y + 1) * width);
-        for x in 0..w {
-            let d = [
-                depth[r0 + 2 * x],
-                depth[r0 + 2 * x + 1],
-                depth[r1 + 2 * x],
-                depth[r1 + 2 * x + 1],
-            ];
-            let lo = d.iter().copied().fold(f32::INFINITY, f32::min);
-            let hi = d.iter().copied().fold(0.0f32, f32::max);
-            let ok = lo > 0.0 && lo.is_finite() && hi <= 1.05 * lo;
-            out.push(if ok {
-                0.25 * (d[0] + d[1] + d[2] + d[3])
-            } else {
-                0.0
-            });
+    half(depth, width, height, |d| {
+        if one_surface(d) {
+            mean4(d)
+        } else {
+            0.0
         }
-    }
-    out
-}
-
-/// Half-size support: a block is supported when all four pixels are.
-fn half_support(support: &[bool], width: usize, height: usize) -> Vec<bool> {
-    let (w, h) = (width / 2, height / 2);
-    let mut out = Vec::with_capacity(w * h);
-    for y in 0..h {
-        let (r0, r1) = (2 * y * width, (2 * y + 1) * width);
-        for x in 0..w {
-            out.push(
-                support[r0 + 2 * x]
-                    && support[r0 + 2 * x + 1]
-                    && support[r1 + 2 * x]
-                    && support[r1 + 2 * x + 1],
-            );
-        }
-    }
-    out
+    })
 }
 
 /// The pyramid, finest level first; it stops early where a level would be under 16
@@ -301,22 +287,15 @@ fn pyramid(cfg: &DirectConfig, input: &DirectInput) -> Vec<Level> {
         if lw / 2 < 16 || lh / 2 < 16 {
             break;
         }
-        let k = last.intrinsics;
-        // A 2×2 mean puts the coarse pixel centre at the middle of its block.
-        let intrinsics = Intrinsics::new(
-            k.fx / 2.0,
-            k.fy / 2.0,
-            (k.cx + 0.5) / 2.0 - 0.5,
-            (k.cy + 0.5) / 2.0 - 0.5,
-        );
         let next = Level {
             width: lw / 2,
             height: lh / 2,
-            intrinsics,
-            gray0: half(&last.gray0, lw, lh),
+            // A 2×2 mean puts the coarse pixel centre at the middle of its block.
+            intrinsics: last.intrinsics.scaled(0.5, 0.5),
+            gray0: half(&last.gray0, lw, lh, mean4),
             depth0: half_depth(&last.depth0, lw, lh),
-            support0: half_support(&last.support0, lw, lh),
-            gray1: half(&last.gray1, lw, lh),
+            support0: half(&last.support0, lw, lh, |b| b.iter().all(|&v| v)),
+            gray1: half(&last.gray1, lw, lh, mean4),
             depth1: half_depth(&last.depth1, lw, lh),
         };
         levels.push(next);
@@ -373,16 +352,12 @@ fn sample_at(level: &Level, u: f64, v: f64) -> Option<Warped> {
     let i = y0 * w + x0;
     let corners = |img: &[f32]| {
         let (top, bottom) = (&img[i..i + 2], &img[i + w..i + w + 2]);
-        [
-            f64::from(top[0]),
-            f64::from(top[1]),
-            f64::from(bottom[0]),
-            f64::from(bottom[1]),
-        ]
+        [top[0], top[1], bottom[0], bottom[1]]
     };
     // The value of the bilinear interpolant and its exact gradient, so that the
     // Gauss-Newton model matches the cost the residual sees.
-    let interpolate = |c: [f64; 4]| {
+    let interpolate = |c: [f32; 4]| {
+        let c = c.map(f64::from);
         let top = c[0] + ax * (c[1] - c[0]);
         let bottom = c[2] + ax * (c[3] - c[2]);
         let value = top + ay * (bottom - top);
@@ -392,10 +367,7 @@ fn sample_at(level: &Level, u: f64, v: f64) -> Option<Warped> {
     };
     let (gray, gray_grad) = interpolate(corners(&level.gray1));
     let d = corners(&level.depth1);
-    let lo = d[0].min(d[1]).min(d[2]).min(d[3]);
-    let hi = d[0].max(d[1]).max(d[2]).max(d[3]);
-    // Across a depth edge the interpolated depth belongs to neither surface.
-    let depth = (lo > 0.0 && hi <= 1.05 * lo).then(|| interpolate(d));
+    let depth = one_surface(d).then(|| interpolate(d));
     Some(Warped {
         gray,
         gray_grad,
@@ -425,11 +397,7 @@ struct Linearisation {
 impl Linearisation {
     fn zero() -> Self {
         Self {
-            normal: Normal {
-                cost: 0.0,
-                hessian: Matrix6::zeros(),
-                gradient: Vector6::zeros(),
-            },
+            normal: Normal::zero(),
             inliers: 0,
         }
     }

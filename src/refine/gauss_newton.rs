@@ -150,11 +150,7 @@ fn linearise(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> N
         .par_chunks(CHUNK)
         .map(|chunk| linearise_chunk(k, pose, chunk, huber_k))
         .collect();
-    let mut total = Normal {
-        cost: 0.0,
-        hessian: Matrix6::zeros(),
-        gradient: Vector6::zeros(),
-    };
+    let mut total = Normal::zero();
     for p in &partial {
         total.cost += p.cost;
         total.hessian += p.hessian;
@@ -165,11 +161,7 @@ fn linearise(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> N
 
 fn linearise_chunk(k: &Intrinsics, pose: &Se3, obs: &[Observation], huber_k: f64) -> Normal {
     let projector = Projector::new(k, pose);
-    let mut lin = Normal {
-        cost: 0.0,
-        hessian: Matrix6::zeros(),
-        gradient: Vector6::zeros(),
-    };
+    let mut lin = Normal::zero();
     let mut upper = [[0.0f64; 6]; 6];
     for o in obs {
         let Some((r, q)) = projector.residual(o) else {
@@ -215,6 +207,17 @@ fn retract(pose: &Se3, step: &Vector6<f64>) -> Se3 {
     let v = Vector3::new(step[0], step[1], step[2]);
     let w = Vector3::new(step[3], step[4], step[5]);
     Se3::from_parts(Translation3::from(v), UnitQuaternion::from_scaled_axis(w)) * pose
+}
+
+impl Normal {
+    /// Empty sums, to add partial ones to.
+    pub(super) fn zero() -> Self {
+        Self {
+            cost: 0.0,
+            hessian: Matrix6::zeros(),
+            gradient: Vector6::zeros(),
+        }
+    }
 }
 
 /// When [`minimise`] stops.
