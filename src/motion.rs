@@ -103,29 +103,33 @@ pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
     if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
         return None;
     }
-    // x, y ≥ −0.5 here, so floor is truncation (or −1 in [−0.5, 0)) and rounding to the
-    // nearest pixel is truncation of x + 0.5; both without a libm call.
-    let floor = |v: f64| if v >= 0.0 { v as usize as f64 } else { -1.0 };
-    let (fx, fy) = (floor(x), floor(y));
-    if fx >= 0.0 && fy >= 0.0 && fx + 1.0 <= (w - 1) as f64 && fy + 1.0 <= (h - 1) as f64 {
-        let i = fy as usize * w + fx as usize;
-        let data = &depth_m.data;
-        let d = [data[i], data[i + 1], data[i + w], data[i + w + 1]];
-        if d.iter().all(|&v| valid_depth(v)) {
-            let lo = d[0].min(d[1]).min(d[2].min(d[3])) as f64;
-            let hi = d[0].max(d[1]).max(d[2].max(d[3])) as f64;
+    let data = &depth_m.data;
+    // Four neighbours exist for 0 ≤ x < w − 1 and 0 ≤ y < h − 1; there truncation is
+    // floor. This runs for every pixel of every pair (eq. 3), so it is branch-light and
+    // divides once.
+    if x >= 0.0 && y >= 0.0 && x < (w - 1) as f64 && y < (h - 1) as f64 {
+        let (ix, iy) = (x as usize, y as usize);
+        let i = iy * w + ix;
+        let [a, b, c, d] = [data[i], data[i + 1], data[i + w], data[i + w + 1]];
+        // Valid (finite, > 0) without branching: NaN fails both comparisons.
+        let ok = |v: f32| (v > 0.0) & (v < f32::INFINITY);
+        if ok(a) & ok(b) & ok(c) & ok(d) {
+            let lo = a.min(b).min(c.min(d)) as f64;
+            let hi = a.max(b).max(c.max(d)) as f64;
             if hi <= lo * DEPTH_DISCONTINUITY_RATIO {
-                let (ax, ay) = (x - fx, y - fy);
-                let inv = |v: f32| 1.0 / v as f64;
-                let top = inv(d[0]) * (1.0 - ax) + inv(d[1]) * ax;
-                let bottom = inv(d[2]) * (1.0 - ax) + inv(d[3]) * ax;
-                return Some(1.0 / (top * (1.0 - ay) + bottom * ay));
+                let (ax, ay) = (x - ix as f64, y - iy as f64);
+                let [a, b, c, d] = [a, b, c, d].map(f64::from);
+                // 1 / Σ wᵢ/dᵢ over a common denominator: abcd / Σ wᵢ·(abcd/dᵢ).
+                let (ab, cd) = (a * b, c * d);
+                let weighted = (1.0 - ay) * ((1.0 - ax) * b * cd + ax * a * cd)
+                    + ay * ((1.0 - ax) * ab * d + ax * ab * c);
+                return Some(ab * cd / weighted);
             }
         }
     }
     let xn = ((x + 0.5) as usize).min(w - 1);
     let yn = ((y + 0.5) as usize).min(h - 1);
-    let d = depth_m.data[yn * w + xn];
+    let d = data[yn * w + xn];
     valid_depth(d).then_some(d as f64)
 }
 
@@ -319,9 +323,10 @@ pub fn compose(
                 let q = forward.apply(p0);
                 let [du, dv] = flow_row[x];
                 if q[2] > 0.0 {
+                    let inv_z = 1.0 / q[2];
                     let ego = [
-                        (k.fx * q[0] / q[2] + k.cx - x as f64) as f32,
-                        (k.fy * q[1] / q[2] + k.cy - y as f64) as f32,
+                        (k.fx * q[0] * inv_z + k.cx - x as f64) as f32,
+                        (k.fy * q[1] * inv_z + k.cy - y as f64) as f32,
                     ];
                     ego_row[x] = ego;
                     // Eq. 5 (NaN flow stays NaN).

@@ -266,3 +266,41 @@ fn reading_ahead_yields_the_same_messages_and_damage_as_reading_one_chunk_at_a_t
         assert!(first_err.is_none_or(|e| e < last_ok), "{}", path.display());
     }
 }
+
+/// `messages_of` yields every message in the same order with the same topic and time
+/// (so places in the stream, which the RGB-D association refers to, hold), with the data
+/// of the chosen topics byte for byte and none of the others'.
+#[test]
+fn messages_of_keeps_every_place_and_only_the_chosen_payloads() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("mid.mcap");
+    synth_ok(&log, ("mid", "4", "3"), ("64", "48"), &[]);
+    let reader = LogReader::open(&log).unwrap();
+    let chosen = ["/camera/color/image_raw", "/gt/rigidity"];
+    let all: Vec<_> = reader.messages().unwrap().map(Result::unwrap).collect();
+    let some: Vec<_> = reader
+        .messages_of(&chosen)
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    assert_eq!(all.len(), some.len());
+    let mut kept = 0;
+    for (a, s) in all.iter().zip(&some) {
+        assert_eq!(
+            (&a.channel.topic, a.log_time, a.sequence),
+            (&s.channel.topic, s.log_time, s.sequence)
+        );
+        if chosen.contains(&a.channel.topic.as_str()) {
+            assert_eq!(a.data, s.data, "{}", a.channel.topic);
+            kept += 1;
+        } else {
+            assert!(
+                !a.data.is_empty() && s.data.is_empty(),
+                "{}",
+                a.channel.topic
+            );
+        }
+    }
+    // Three frames: colour on all three, rigidity on all three.
+    assert_eq!(kept, 6);
+}

@@ -21,8 +21,9 @@ pub fn sample_flow_bilinear(flow: &FlowField, x: f32, y: f32) -> Option<[f32; 2]
     if x > (w - 1) as f32 || y > (h - 1) as f32 {
         return None;
     }
-    let x0 = (x.floor() as usize).min(w.saturating_sub(2));
-    let y0 = (y.floor() as usize).min(h.saturating_sub(2));
+    // x, y ≥ 0 here, so truncation is floor (and needs no libm call).
+    let x0 = (x as usize).min(w.saturating_sub(2));
+    let y0 = (y as usize).min(h.saturating_sub(2));
     let x1 = (x0 + 1).min(w - 1);
     let y1 = (y0 + 1).min(h - 1);
     let (ax, ay) = (x - x0 as f32, y - y0 as f32);

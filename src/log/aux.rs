@@ -54,7 +54,7 @@ impl AuxReader {
     pub fn new(reader: &LogReader, topics: &[&str]) -> Result<Self, LogError> {
         Ok(Self {
             path: reader.path().to_path_buf(),
-            messages: reader.messages()?,
+            messages: reader.messages_of(topics)?,
             topics: topics.iter().map(|t| t.to_string()).collect(),
             counts: HashMap::new(),
             last_stamp: HashMap::new(),

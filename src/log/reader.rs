@@ -145,6 +145,24 @@ impl LogReader {
         self.open_messages(true)
     }
 
+    /// [`Self::messages`] where only the messages of `topics` carry their data; the
+    /// others come with empty data, so every message keeps its place in the stream (the
+    /// RGB-D association refers to places) while the payloads nobody reads, such as a
+    /// synth log's ground-truth flow, are never copied out of their chunk.
+    pub fn messages_of(&self, topics: &[&str]) -> Result<MessageIter, LogError> {
+        let mut iter = self.open_messages(false)?;
+        if let Inner::Indexed { channels, keep, .. } = &mut iter.inner {
+            *keep = Some(
+                channels
+                    .iter()
+                    .filter(|(_, c)| topics.contains(&c.topic.as_str()))
+                    .map(|(&id, _)| id)
+                    .collect(),
+            );
+        }
+        Ok(iter)
+    }
+
     fn open_messages(&self, read_ahead: bool) -> Result<MessageIter, LogError> {
         let file = File::open(&self.path).map_err(|cause| LogError::Io {
             path: self.path.clone(),
@@ -164,6 +182,7 @@ impl LogReader {
                     ahead: std::collections::VecDeque::new(),
                     read_ahead,
                     max_record_bytes: self.max_record_bytes,
+                    keep: None,
                 }
             }
             _ => {
@@ -253,6 +272,8 @@ enum Inner {
         /// Read several chunks at once (see [`LogReader::messages_read_ahead`]).
         read_ahead: bool,
         max_record_bytes: usize,
+        /// Channels whose messages keep their data (see [`LogReader::messages_of`]).
+        keep: Option<std::collections::HashSet<u16>>,
     },
     Linear(Box<mcap::io::MessageReader<CountingReader<BufReader<File>>>>),
 }
@@ -296,6 +317,7 @@ impl MessageIter {
                 ahead,
                 read_ahead,
                 max_record_bytes,
+                keep,
             } = &mut self.inner
             else {
                 return None;
@@ -313,17 +335,18 @@ impl MessageIter {
                     1
                 };
                 let next: Vec<ChunkIndex> = (0..batch).filter_map(|_| chunks.pop()).collect();
-                let (file, channels, max) = (&*file, &*channels, *max_record_bytes);
+                let (file, channels, max, keep) =
+                    (&*file, &*channels, *max_record_bytes, keep.as_ref());
                 let read: Vec<ChunkRead> = if next.len() > 1 {
                     use rayon::prelude::*;
                     next.par_iter()
-                        .map(|index| read_chunk(file, index, channels, max))
+                        .map(|index| read_chunk(file, index, channels, keep, max))
                         .collect()
                 } else {
                     // One chunk is read on this thread: the pipeline's reader must not
                     // queue behind the stages' work on the pool.
                     next.iter()
-                        .map(|index| read_chunk(file, index, channels, max))
+                        .map(|index| read_chunk(file, index, channels, keep, max))
                         .collect()
                 };
                 ahead.extend(next.into_iter().zip(read));
@@ -353,11 +376,13 @@ impl MessageIter {
 type ChunkRead = Result<(Vec<Message<'static>>, u64), String>;
 
 /// Reads one chunk record through its index entry, checks its CRC and returns its
-/// messages in file order and the bytes read.
+/// messages in file order and the bytes read; messages of channels outside `keep` (when
+/// given) come without their data.
 fn read_chunk(
     file: &File,
     index: &ChunkIndex,
     channels: &std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
+    keep: Option<&std::collections::HashSet<u16>>,
     max_record_bytes: usize,
 ) -> ChunkRead {
     let too_big = |n: u64| n > max_record_bytes as u64;
@@ -445,12 +470,17 @@ fn read_chunk(
         if let Record::Message { header, data } =
             mcap::parse_record(op, body).map_err(|e| e.to_string())?
         {
+            let kept = keep.is_none_or(|k| k.contains(&header.channel_id));
             messages.push(Message {
                 channel: channel_of(header.channel_id)?,
                 sequence: header.sequence,
                 log_time: header.log_time,
                 publish_time: header.publish_time,
-                data: Cow::Owned(data.into_owned()),
+                data: if kept {
+                    Cow::Owned(data.into_owned())
+                } else {
+                    Cow::Borrowed(&[])
+                },
             });
         }
     }
@@ -464,10 +494,14 @@ fn decompress_chunk(compression: &str, data: &[u8], size: usize) -> Result<Vec<u
     let mut out = Vec::with_capacity(size);
     let bound = size as u64 + 1;
     let result = match compression {
-        "zstd" => {
-            zstd::stream::read::Decoder::new(data).and_then(|d| d.take(bound).read_to_end(&mut out))
-        }
-        "lz4" => lz4::Decoder::new(data).and_then(|d| d.take(bound).read_to_end(&mut out)),
+        // In one call, straight into the spare capacity (no zero-filling, no staging
+        // buffer); output beyond `size` is an error of zstd's ("destination too small").
+        "zstd" => zstd::bulk::Decompressor::new()
+            .and_then(|mut d| d.decompress_to_buffer(data, &mut out))
+            .map(drop),
+        "lz4" => lz4::Decoder::new(data)
+            .and_then(|d| d.take(bound).read_to_end(&mut out))
+            .map(drop),
         other => return Err(format!("unsupported chunk compression {other:?}")),
     };
     result.map_err(|e| format!("cannot decompress the {compression} chunk: {e}"))?;

@@ -693,7 +693,8 @@ impl<'a> RgbdReader<'a> {
         Ok(Self {
             streams,
             path: reader.path().to_path_buf(),
-            messages: reader.messages()?,
+            // Only colour and depth are read here; camera info came from the scan.
+            messages: reader.messages_of(&[&streams.color_topic, &streams.depth_topic])?,
             ordinal: 0,
             wanted,
             pending: HashMap::new(),

@@ -166,12 +166,31 @@ fn take_mask(aux: &mut AuxReader, frame: &RgbdFrame) -> Result<Option<Mask>, Str
 pub struct PoseStage {
     cfg: PoseConfig,
     pairs: u64,
+    /// The stage's own thread pool (see [`PoseStage::new`]).
+    pool: Option<rayon::ThreadPool>,
 }
 
 impl PoseStage {
-    /// A stage with the pose settings.
+    /// A stage with the pose settings, whose parallel loops run on a pool of its own with
+    /// as many threads as the shared pool has.
+    ///
+    /// The pose stage is the pipeline's longest: on the shared pool its loops (the motion
+    /// fields, the occlusion check, the alignment's pyramid) queue behind the flow's and
+    /// the RTN's jobs while the stages downstream starve. On its own pool they start at
+    /// once and the OS shares the cores (640×480 on 2 cores, 4 interleaved runs each:
+    /// 8.9 → 10.1 pairs/s). Results do not depend on the pool.
     pub fn new(cfg: PoseConfig) -> Self {
-        Self { cfg, pairs: 0 }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(rayon::current_num_threads())
+            .thread_name(|i| format!("rigidflow-pose-{i}"))
+            .build()
+            // Without a pool of its own the stage still works, on the shared one.
+            .ok();
+        Self {
+            cfg,
+            pairs: 0,
+            pool,
+        }
     }
 
     /// Refines the camera motion and composes the fields; pairs are numbered in the order
@@ -192,7 +211,12 @@ impl PoseStage {
             rigidity1: rigidity.rigidity1.as_ref(),
             init: rigidity.init,
         };
-        let result = estimate_pair(&self.cfg, &inputs).map_err(|e| StageError::Pose {
+        let cfg = &self.cfg;
+        let result = match &self.pool {
+            Some(pool) => pool.install(|| estimate_pair(cfg, &inputs)),
+            None => estimate_pair(cfg, &inputs),
+        };
+        let result = result.map_err(|e| StageError::Pose {
             stamp_ns: f0.stamp_ns,
             detail: e.to_string(),
         })?;

@@ -794,9 +794,16 @@ impl<'a> WireView<'a> {
         };
         let bytes = self.bytes_of(&p);
         let pixels = p.width as usize * p.height as usize; // fits: checked against len
-        let mut data = vec![T::zeroed(); pixels];
-        // A copy through the destination's bytes works at any source alignment.
-        bytemuck::cast_slice_mut::<T, u8>(&mut data).copy_from_slice(bytes);
+        let data = match bytemuck::try_cast_slice::<u8, T>(bytes) {
+            // Aligned (shared memory is): one copy, no zero-filling first.
+            Ok(pixels) => pixels.to_vec(),
+            // A copy through the destination's bytes works at any source alignment.
+            Err(_) => {
+                let mut data = vec![T::zeroed(); pixels];
+                bytemuck::cast_slice_mut::<T, u8>(&mut data).copy_from_slice(bytes);
+                data
+            }
+        };
         Ok(Some(Plane {
             width: p.width as usize,
             height: p.height as usize,

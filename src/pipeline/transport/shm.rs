@@ -61,6 +61,12 @@ pub const LIVENESS_PERIOD: Duration = Duration::from_millis(100);
 const SPIN: Duration = Duration::from_micros(50);
 /// Longest sleep of a waiting subscriber.
 const MAX_SLEEP: Duration = Duration::from_millis(1);
+/// Sleep of a publisher that has waited `elapsed` for room: an eighth of the wait so far
+/// (so it oversleeps by at most about 12 %), between 10 µs and [`MAX_SLEEP`].
+fn publisher_backoff(elapsed: Duration) -> Duration {
+    (elapsed / 8).clamp(Duration::from_micros(10), MAX_SLEEP)
+}
+
 /// Longest a hub waits at drop for the subscribers of its finished publishers.
 pub const LINGER: Duration = Duration::from_secs(2);
 /// Payload bytes reserved before the first loan; the data segment then grows in powers
@@ -281,8 +287,15 @@ impl ShmHub {
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
-                    // Called in a loop while a subscriber is full; look for dead nodes
-                    // once per period of this wait (elapsed restarts at each new wait).
+                    // Called in a loop while a subscriber is full. iceoryx2 yields
+                    // 10 000 times between calls before it sleeps, which on a 2-core
+                    // machine takes CPU from the stage that would make room; after
+                    // SPIN this sleeps instead, with the subscriber's backoff.
+                    if info.elapsed_time >= SPIN {
+                        std::thread::sleep(publisher_backoff(info.elapsed_time));
+                    }
+                    // Look for dead nodes once per period of this wait (elapsed
+                    // restarts at each new wait).
                     let elapsed = info.elapsed_time.as_nanos() as u64;
                     let mut last = last_check_ns.load(Ordering::Relaxed);
                     if elapsed < last {
@@ -681,6 +694,16 @@ mod tests {
     use std::collections::BTreeSet;
 
     const CHILD_ENV: &str = "RIGIDFLOW_SHM_TEST_CHILD_RUN_ID";
+
+    #[test]
+    fn a_waiting_publisher_sleeps_an_eighth_of_its_wait_within_bounds() {
+        // Proves the backoff of a blocked publisher: at least 10 µs, an eighth of the
+        // wait in between, never more than MAX_SLEEP (so it notices room within 1 ms).
+        let us = Duration::from_micros;
+        assert_eq!(publisher_backoff(us(50)), us(10));
+        assert_eq!(publisher_backoff(us(800)), us(100));
+        assert_eq!(publisher_backoff(Duration::from_secs(5)), MAX_SLEEP);
+    }
 
     fn dev_shm() -> BTreeSet<String> {
         std::fs::read_dir("/dev/shm")
