@@ -253,9 +253,13 @@ pub enum FlowArg {
     Gt,
 }
 
-/// OpenCV's DIS presets.
+/// OpenCV's DIS presets, or a choice between two of them by image size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum DisPresetArg {
+    /// Medium below 640×480 pixels, fast from 640×480 up: at 640×480 fast takes a fifth
+    /// of medium's time for the same camera motion after the dense alignment, with about
+    /// twice medium's optical-flow error (README, "Optical flow")
+    Auto,
     /// Quarter resolution, 12 iterations, no variational refinement.
     Ultrafast,
     /// Quarter resolution, 16 iterations, 5 variational iterations.
@@ -267,9 +271,10 @@ pub enum DisPresetArg {
 /// DIS settings: a preset, and any parameter overridden on top of it.
 #[derive(Debug, Args, Clone)]
 pub struct DisArgs {
-    /// DIS preset (OpenCV's values).
-    #[arg(long, value_enum, default_value_t = DisPresetArg::Medium)]
-    pub preset: DisPresetArg,
+    /// DIS preset (OpenCV's values), or `auto` to choose by image size [default: auto
+    /// for process, live and stage; medium for flow]
+    #[arg(long, value_enum)]
+    pub preset: Option<DisPresetArg>,
     /// Patch side, pixels.
     #[arg(long)]
     pub patch_size: Option<usize>,
@@ -297,14 +302,29 @@ pub struct DisArgs {
 }
 
 impl DisArgs {
-    /// The DIS parameters these flags ask for.
-    pub fn params(&self) -> crate::flow::DisParams {
-        use crate::flow::DisPreset;
-        let mut p = crate::flow::DisParams::preset(match self.preset {
-            DisPresetArg::Ultrafast => DisPreset::Ultrafast,
-            DisPresetArg::Fast => DisPreset::Fast,
-            DisPresetArg::Medium => DisPreset::Medium,
-        });
+    /// DIS as these flags ask for: the preset (`default` when none is given; for `auto`,
+    /// medium and fast by image size) with every given parameter set on top of it.
+    pub fn dis(
+        &self,
+        default: DisPresetArg,
+    ) -> Result<crate::flow::DisOpticalFlow, crate::flow::FlowError> {
+        use crate::flow::{DisOpticalFlow, DisParams, DisPreset};
+        let with_overrides = |preset| self.apply(DisParams::preset(preset));
+        match self.preset.unwrap_or(default) {
+            DisPresetArg::Auto => DisOpticalFlow::auto(
+                with_overrides(DisPreset::Medium),
+                with_overrides(DisPreset::Fast),
+            ),
+            DisPresetArg::Ultrafast => {
+                DisOpticalFlow::with_params(with_overrides(DisPreset::Ultrafast))
+            }
+            DisPresetArg::Fast => DisOpticalFlow::with_params(with_overrides(DisPreset::Fast)),
+            DisPresetArg::Medium => DisOpticalFlow::with_params(with_overrides(DisPreset::Medium)),
+        }
+    }
+
+    /// `p` with every parameter given on the command line replaced.
+    fn apply(&self, mut p: crate::flow::DisParams) -> crate::flow::DisParams {
         if let Some(v) = self.patch_size {
             p.patch_size = v;
         }
@@ -440,8 +460,10 @@ pub struct ProcessArgs {
     /// Intrinsics instead of the log's CameraInfo.
     #[command(flatten)]
     pub intrinsics: IntrinsicsArgs,
-    /// Chunk compression of the output.
-    #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
+    /// Chunk compression of the output. lz4 by default: the float motion fields hardly
+    /// compress (zstd's files are about 9 % smaller at 640×480), and lz4 writes a pair
+    /// in about a third of zstd's CPU time.
+    #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
     pub compression: OutputCompression,
     /// Run the flow, rigidity and pose stages as separate `rigidflow stage` processes on
     /// iceoryx2 shared memory (the output is the same bytes).
@@ -632,7 +654,7 @@ impl PipelineArgs {
             "--flow".into(),
             value_name(&self.flow),
             "--preset".into(),
-            value_name(&self.dis.preset),
+            value_name(&self.dis.preset.unwrap_or(DisPresetArg::Auto)),
             "--rigidity".into(),
             value_name(&self.rigidity),
             "--pose".into(),

@@ -8,7 +8,7 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::FlowArgs;
-use crate::flow::{self, DisOpticalFlow, OpticalFlow};
+use crate::flow::{self, OpticalFlow};
 use crate::frame::FlowField;
 
 fn write_flo(path: &std::path::Path, flow_field: &FlowField) -> anyhow::Result<()> {
@@ -32,7 +32,10 @@ pub fn run(args: &FlowArgs) -> anyhow::Result<Outcome> {
         img1.width,
         img1.height
     );
-    let dis = DisOpticalFlow::with_params(args.dis.params()).context("DIS parameters")?;
+    let dis = args
+        .dis
+        .dis(crate::cli::DisPresetArg::Medium)
+        .context("DIS parameters")?;
     if let Some(n) = args.bench {
         anyhow::ensure!(n > 0, "--bench needs at least 1 run");
         let mut ms = Vec::with_capacity(n);
@@ -58,7 +61,7 @@ pub fn run(args: &FlowArgs) -> anyhow::Result<Outcome> {
     if let Some(path) = &args.png {
         super::synth::write_png(path, &flow::flow_to_color(&forward, None))?;
     }
-    let p = dis.params();
+    let p = dis.params_for(img0.width, img0.height);
     eprintln!(
         "rigidflow: {}×{} flow written to {} (DIS patch {} stride {} finest scale {} iterations {} variational {})",
         img0.width,

@@ -467,7 +467,8 @@ pub fn rigidity_name(rigidity: RigidityArg) -> &'static str {
 pub fn flow_stage(args: &PipelineArgs, reader: Option<&LogReader>) -> anyhow::Result<FlowStage> {
     let flow: Box<dyn PairFlow> = match (args.flow, reader) {
         (FlowArg::Dis, _) => Box::new(
-            crate::flow::DisOpticalFlow::with_params(args.dis.params())
+            args.dis
+                .dis(crate::cli::DisPresetArg::Auto)
                 .context("DIS parameters")?,
         ),
         (FlowArg::Gt, Some(reader)) => Box::new(GroundTruthFlow::new(reader)?),

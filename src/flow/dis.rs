@@ -159,29 +159,56 @@ impl DisParams {
     }
 }
 
-/// The DIS method with a fixed parameter set.
+/// From this many pixels up (640 × 480), [`DisOpticalFlow::auto`] uses its `large`
+/// settings: the default pairs medium (half resolution) below with fast (quarter
+/// resolution) from here, so the finest searched level stays near 320 × 240 or less, and
+/// at 640 × 480 fast takes about a fifth of medium's time (README, "Optical flow").
+pub const AUTO_LARGE_FROM_PIXELS: usize = 640 * 480;
+
+/// The DIS method: one parameter set, or one for small and one for large images.
 #[derive(Clone, Debug)]
 pub struct DisOpticalFlow {
-    params: DisParams,
+    small: DisParams,
+    /// Settings for images of at least this many pixels, if they differ.
+    large: Option<(usize, DisParams)>,
 }
 
 impl DisOpticalFlow {
     /// DIS with one of OpenCV's presets.
     pub fn new(preset: DisPreset) -> Self {
         Self {
-            params: DisParams::preset(preset),
+            small: DisParams::preset(preset),
+            large: None,
         }
     }
 
     /// DIS with custom parameters, checked.
     pub fn with_params(params: DisParams) -> Result<Self, FlowError> {
         params.validate()?;
-        Ok(Self { params })
+        Ok(Self {
+            small: params,
+            large: None,
+        })
     }
 
-    /// The parameters in use.
-    pub fn params(&self) -> &DisParams {
-        &self.params
+    /// DIS whose settings follow the image size: `small` below
+    /// [`AUTO_LARGE_FROM_PIXELS`], `large` from there up (both checked). With OpenCV's
+    /// medium and fast presets this is rigidflow's default, `--preset auto`.
+    pub fn auto(small: DisParams, large: DisParams) -> Result<Self, FlowError> {
+        small.validate()?;
+        large.validate()?;
+        Ok(Self {
+            small,
+            large: Some((AUTO_LARGE_FROM_PIXELS, large)),
+        })
+    }
+
+    /// The parameters used for a `width` × `height` image.
+    pub fn params_for(&self, width: usize, height: usize) -> &DisParams {
+        match &self.large {
+            Some((from, large)) if width.saturating_mul(height) >= *from => large,
+            _ => &self.small,
+        }
     }
 
     /// Forward flow of grayscale `gray0` towards `gray1` (what OpenCV's `calc` takes).
@@ -194,8 +221,8 @@ impl DisOpticalFlow {
             (gray0.width, gray0.height, gray0.data.len()),
             (gray1.width, gray1.height, gray1.data.len()),
         )?;
-        let p = &self.params;
         let (w, h) = (gray0.width, gray0.height);
+        let p = self.params_for(w, h);
         let finest = p.finest_scale;
         let (fw, fh) = (w >> finest, h >> finest);
         if fw < p.patch_size || fh < p.patch_size {
@@ -352,6 +379,35 @@ mod tests {
             "slow".parse::<DisPreset>(),
             Err(FlowError::BadParameter { name: "preset", .. })
         ));
+    }
+
+    #[test]
+    fn the_size_rule_uses_the_large_settings_from_640_by_480_up() {
+        // Proves `auto` switches at exactly AUTO_LARGE_FROM_PIXELS, that the flow it
+        // computes is the chosen preset's, bit for bit, and that bad settings are refused.
+        let medium = DisParams::preset(DisPreset::Medium);
+        let fast = DisParams::preset(DisPreset::Fast);
+        let auto = DisOpticalFlow::auto(medium, fast).unwrap();
+        assert_eq!(auto.params_for(639, 480), &medium);
+        assert_eq!(auto.params_for(320, 240), &medium);
+        assert_eq!(auto.params_for(640, 480), &fast);
+        assert_eq!(auto.params_for(1280, 720), &fast);
+        // A small image with the small rule lowered to its size: the same flow as fast.
+        let rule = DisOpticalFlow {
+            large: Some((96 * 64, fast)),
+            ..auto.clone()
+        };
+        let scene = Scene::new(96, 64, 5, Motion::Translation { du: 1.5, dv: -0.5 });
+        let expect = DisOpticalFlow::new(DisPreset::Fast)
+            .compute(&scene.frame0, &scene.frame1)
+            .unwrap();
+        let got = rule.compute(&scene.frame0, &scene.frame1).unwrap();
+        assert_eq!(got, expect);
+        let bad = DisParams {
+            patch_stride: 0,
+            ..fast
+        };
+        assert!(DisOpticalFlow::auto(medium, bad).is_err());
     }
 
     #[test]
