@@ -36,9 +36,18 @@ pub fn decode_cdr<'de, T: Deserialize<'de>>(body: &'de [u8]) -> Result<T, CdrErr
 
 /// Encodes `value` as a little-endian CDR body with its encapsulation header.
 pub fn encode_cdr<T: Serialize>(value: &T) -> Result<Vec<u8>, CdrError> {
-    let mut out = vec![0x00, 0x01, 0x00, 0x00];
-    cdr_encoding::to_writer::<T, LittleEndian, _>(&mut out, value)?;
+    let mut out = Vec::new();
+    encode_cdr_into(value, &mut out)?;
     Ok(out)
+}
+
+/// [`encode_cdr`] into `out`, which is cleared first: a writer that keeps one buffer
+/// encodes a stream of 640×480 images without reallocating or faulting in new pages.
+pub fn encode_cdr_into<T: Serialize>(value: &T, out: &mut Vec<u8>) -> Result<(), CdrError> {
+    out.clear();
+    out.extend_from_slice(&[0x00, 0x01, 0x00, 0x00]);
+    cdr_encoding::to_writer::<T, LittleEndian, _>(&mut *out, value)?;
+    Ok(())
 }
 
 /// `builtin_interfaces/msg/Time`.

@@ -14,7 +14,7 @@ use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions, Writer};
 use serde::Serialize;
 
-use super::ros::{self, encode_cdr};
+use super::ros::{self, encode_cdr_into};
 use super::schema::ros2msg_definition;
 use super::LogError;
 use crate::camera::Intrinsics;
@@ -40,6 +40,18 @@ pub struct LogWriter {
     channels: BTreeMap<String, u16>,
     sequences: BTreeMap<u16, u32>,
     messages: u64,
+    /// The CDR body being written, kept between messages (see [`ros::encode_cdr_into`]).
+    body: Vec<u8>,
+}
+
+/// The little-endian bytes of `values`: borrowed as they are on a little-endian machine
+/// (no copy), converted on a big-endian one.
+fn le_bytes(values: &[f32]) -> std::borrow::Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        std::borrow::Cow::Borrowed(bytemuck::cast_slice(values))
+    } else {
+        std::borrow::Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
+    }
 }
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> LogError {
@@ -84,6 +96,7 @@ impl LogWriter {
             channels: BTreeMap::new(),
             sequences: BTreeMap::new(),
             messages: 0,
+            body: Vec::new(),
         })
     }
 
@@ -127,7 +140,7 @@ impl LogWriter {
         message: &T,
     ) -> Result<(), LogError> {
         let channel_id = self.channel(topic, schema_name)?;
-        let body = encode_cdr(message).map_err(|e| LogError::Write {
+        encode_cdr_into(message, &mut self.body).map_err(|e| LogError::Write {
             path: self.path.clone(),
             detail: format!("encoding a message for {topic}: {e}"),
         })?;
@@ -140,7 +153,7 @@ impl LogWriter {
         };
         *seq = seq.wrapping_add(1);
         self.writer
-            .write_to_known_channel(&header, &body)
+            .write_to_known_channel(&header, &self.body)
             .map_err(|e| mcap_err(&self.path, e))?;
         self.messages += 1;
         Ok(())
@@ -155,7 +168,7 @@ impl LogWriter {
         frame_id: &str,
         encoding: &str,
         (width, height): (usize, usize),
-        data: Vec<u8>,
+        data: &[u8],
     ) -> Result<(), LogError> {
         let step = data.len() / height.max(1);
         let msg = ros::Image {
@@ -178,14 +191,13 @@ impl LogWriter {
         frame_id: &str,
         plane: &Plane<[u8; 3]>,
     ) -> Result<(), LogError> {
-        let data = plane.data.iter().flatten().copied().collect();
         self.write_image_bytes(
             topic,
             stamp_ns,
             frame_id,
             "rgb8",
             (plane.width, plane.height),
-            data,
+            bytemuck::cast_slice(&plane.data),
         )
     }
 
@@ -203,7 +215,7 @@ impl LogWriter {
             frame_id,
             "mono8",
             (plane.width, plane.height),
-            plane.data.clone(),
+            &plane.data,
         )
     }
 
@@ -215,12 +227,6 @@ impl LogWriter {
         frame_id: &str,
         plane: &Plane<[f32; N]>,
     ) -> Result<(), LogError> {
-        let data = plane
-            .data
-            .iter()
-            .flatten()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
         let encoding = format!("32FC{N}");
         self.write_image_bytes(
             topic,
@@ -228,7 +234,7 @@ impl LogWriter {
             frame_id,
             &encoding,
             (plane.width, plane.height),
-            data,
+            &le_bytes(bytemuck::cast_slice(&plane.data)),
         )
     }
 
@@ -240,14 +246,13 @@ impl LogWriter {
         frame_id: &str,
         depth_m: &Plane<f32>,
     ) -> Result<(), LogError> {
-        let data = depth_m.data.iter().flat_map(|v| v.to_le_bytes()).collect();
         self.write_image_bytes(
             topic,
             stamp_ns,
             frame_id,
             "32FC1",
             (depth_m.width, depth_m.height),
-            data,
+            &le_bytes(&depth_m.data),
         )
     }
 
@@ -260,7 +265,7 @@ impl LogWriter {
         frame_id: &str,
         depth_m: &Plane<f32>,
     ) -> Result<(), LogError> {
-        let data = depth_m
+        let data: Vec<u8> = depth_m
             .data
             .iter()
             .flat_map(|&d| ((d * 1000.0).round().clamp(0.0, 65535.0) as u16).to_le_bytes())
@@ -271,7 +276,7 @@ impl LogWriter {
             frame_id,
             "16UC1",
             (depth_m.width, depth_m.height),
-            data,
+            &data,
         )
     }
 

@@ -176,34 +176,39 @@ fn gray(image: &ColorImage) -> Vec<f32> {
 /// aliased image at sub-pixel positions biases the alignment towards whole pixels; the
 /// blur removes most of it, as a camera's optics would.
 fn blur(values: &[f32], width: usize, height: usize) -> Vec<f32> {
-    let rows = blur_lines(values, width, height, 1, width);
-    blur_lines(&rows, height, width, width, 1)
+    if width == 0 || height == 0 {
+        return values.to_vec();
+    }
+    // Along the rows, then across them a whole row at a time (contiguous, so the
+    // vertical pass runs as fast as the horizontal one); rows in parallel.
+    let mut rows = vec![0.0f32; values.len()];
+    rows.par_chunks_mut(width)
+        .zip(values.par_chunks(width))
+        .for_each(|(out, line)| {
+            for (i, o) in out.iter_mut().enumerate() {
+                let at = |d: isize| line[(i as isize + d).clamp(0, width as isize - 1) as usize];
+                *o = binomial([at(-2), at(-1), at(0), at(1), at(2)]);
+            }
+        });
+    let mut out = vec![0.0f32; values.len()];
+    out.par_chunks_mut(width).enumerate().for_each(|(y, o)| {
+        let row = |d: isize| {
+            let r = (y as isize + d).clamp(0, height as isize - 1) as usize;
+            &rows[r * width..(r + 1) * width]
+        };
+        let (a, b, c, d, e) = (row(-2), row(-1), row(0), row(1), row(2));
+        for (x, o) in o.iter_mut().enumerate() {
+            *o = binomial([a[x], b[x], c[x], d[x], e[x]]);
+        }
+    });
+    out
 }
 
-/// The binomial blur along lines of `n` samples `step` apart; `lines` lines whose starts
-/// are `line_step` apart. Interior samples take the five taps directly; the two at each
-/// end clamp to the line.
-fn blur_lines(values: &[f32], n: usize, lines: usize, step: usize, line_step: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; values.len()];
-    for line in 0..lines {
-        let base = line * line_step;
-        let at = |i: usize| values[base + i * step];
-        let clamped = |i: isize| at(i.clamp(0, n as isize - 1) as usize);
-        for i in 0..n {
-            let v = if i >= 2 && i + 2 < n {
-                (at(i - 2) + at(i + 2)) * (1.0 / 16.0)
-                    + (at(i - 1) + at(i + 1)) * (4.0 / 16.0)
-                    + at(i) * (6.0 / 16.0)
-            } else {
-                let c = i as isize;
-                (clamped(c - 2) + clamped(c + 2)) * (1.0 / 16.0)
-                    + (clamped(c - 1) + clamped(c + 1)) * (4.0 / 16.0)
-                    + at(i) * (6.0 / 16.0)
-            };
-            out[base + i * step] = v;
-        }
-    }
-    out
+/// The 5-tap binomial (1 4 6 4 1) / 16 of five neighbours along a line, the ends
+/// clamped to the line by the caller.
+#[inline]
+fn binomial([m2, m1, c, p1, p2]: [f32; 5]) -> f32 {
+    (m2 + p2) * (1.0 / 16.0) + (m1 + p1) * (4.0 / 16.0) + c * (6.0 / 16.0)
 }
 
 /// Half-size image: each 2×2 block (odd last rows and columns dropped) reduced to one
