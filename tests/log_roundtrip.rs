@@ -8,6 +8,7 @@ use std::path::Path;
 
 use rigidflow::camera::Intrinsics;
 use rigidflow::frame::Plane;
+use rigidflow::log::reader::ReadMode;
 use rigidflow::log::rgbd::{scan, RgbdReader};
 use rigidflow::log::ros::{Header, Image, Time};
 use rigidflow::log::{schema, LogReader, LogWriter, OutputCompression, RgbdOptions};
@@ -275,32 +276,42 @@ fn messages_of_keeps_every_place_and_only_the_chosen_payloads() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("mid.mcap");
     synth_ok(&log, ("mid", "4", "3"), ("64", "48"), &[]);
-    let reader = LogReader::open(&log).unwrap();
+    // The same log without its summary (cut before the footer) is read linearly.
+    let bytes = std::fs::read(&log).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 9 / 10]).unwrap();
     let chosen = ["/camera/color/image_raw", "/gt/rigidity"];
-    let all: Vec<_> = reader.messages().unwrap().map(Result::unwrap).collect();
-    let some: Vec<_> = reader
-        .messages_of(&chosen)
-        .unwrap()
-        .map(Result::unwrap)
-        .collect();
-    assert_eq!(all.len(), some.len());
-    let mut kept = 0;
-    for (a, s) in all.iter().zip(&some) {
-        assert_eq!(
-            (&a.channel.topic, a.log_time, a.sequence),
-            (&s.channel.topic, s.log_time, s.sequence)
-        );
-        if chosen.contains(&a.channel.topic.as_str()) {
-            assert_eq!(a.data, s.data, "{}", a.channel.topic);
-            kept += 1;
-        } else {
-            assert!(
-                !a.data.is_empty() && s.data.is_empty(),
-                "{}",
-                a.channel.topic
+    for (path, mode) in [(&log, ReadMode::Indexed), (&cut, ReadMode::Linear)] {
+        let reader = LogReader::open(path).unwrap();
+        assert_eq!(reader.mode(), mode);
+        let all: Vec<_> = reader.messages().unwrap().map_while(Result::ok).collect();
+        let some: Vec<_> = reader
+            .messages_of(&chosen)
+            .unwrap()
+            .map_while(Result::ok)
+            .collect();
+        assert_eq!(all.len(), some.len());
+        let mut kept = 0;
+        for (a, s) in all.iter().zip(&some) {
+            assert_eq!(
+                (&a.channel.topic, a.log_time, a.sequence),
+                (&s.channel.topic, s.log_time, s.sequence)
             );
+            if chosen.contains(&a.channel.topic.as_str()) {
+                assert_eq!(a.data, s.data, "{}", a.channel.topic);
+                kept += 1;
+            } else {
+                assert!(
+                    !a.data.is_empty() && s.data.is_empty(),
+                    "{}",
+                    a.channel.topic
+                );
+            }
+        }
+        // Three frames: colour and rigidity on each (the cut log loses some at its end).
+        match mode {
+            ReadMode::Indexed => assert_eq!(kept, 6),
+            ReadMode::Linear => assert!(kept >= 2, "{kept}"),
         }
     }
-    // Three frames: colour on all three, rigidity on all three.
-    assert_eq!(kept, 6);
 }

@@ -149,16 +149,23 @@ impl LogReader {
     /// others come with empty data, so every message keeps its place in the stream (the
     /// RGB-D association refers to places) while the payloads nobody reads, such as a
     /// synth log's ground-truth flow, are never copied out of their chunk.
+    /// (A log read without its index, linearly, decodes every record anyway; its other
+    /// messages lose their data after the read.)
     pub fn messages_of(&self, topics: &[&str]) -> Result<MessageIter, LogError> {
         let mut iter = self.open_messages(false)?;
-        if let Inner::Indexed { channels, keep, .. } = &mut iter.inner {
-            *keep = Some(
-                channels
-                    .iter()
-                    .filter(|(_, c)| topics.contains(&c.topic.as_str()))
-                    .map(|(&id, _)| id)
-                    .collect(),
-            );
+        match &mut iter.inner {
+            Inner::Indexed { channels, keep, .. } => {
+                *keep = Some(
+                    channels
+                        .iter()
+                        .filter(|(_, c)| topics.contains(&c.topic.as_str()))
+                        .map(|(&id, _)| id)
+                        .collect(),
+                );
+            }
+            Inner::Linear(_) => {
+                iter.keep_topics = Some(topics.iter().map(|t| t.to_string()).collect());
+            }
         }
         Ok(iter)
     }
@@ -201,6 +208,7 @@ impl LogReader {
         Ok(MessageIter {
             path: self.path.clone(),
             inner,
+            keep_topics: None,
             bytes_read,
             messages_read: 0,
             done: false,
@@ -282,6 +290,8 @@ enum Inner {
 pub struct MessageIter {
     path: PathBuf,
     inner: Inner,
+    /// Linear reads of [`LogReader::messages_of`]: the topics whose messages keep data.
+    keep_topics: Option<std::collections::HashSet<String>>,
     bytes_read: Arc<AtomicU64>,
     messages_read: u64,
     done: bool,
@@ -529,7 +539,16 @@ impl Iterator for MessageIter {
             Inner::Indexed { .. } => self.next_indexed(),
             Inner::Linear(reader) => match reader.next() {
                 None => None,
-                Some(Ok(m)) => Some(Ok(m)),
+                Some(Ok(mut m)) => {
+                    if self
+                        .keep_topics
+                        .as_ref()
+                        .is_some_and(|k| !k.contains(&m.channel.topic))
+                    {
+                        m.data = Cow::Borrowed(&[]);
+                    }
+                    Some(Ok(m))
+                }
                 Some(Err(e)) => Some(Err(self.damaged(e.to_string()))),
             },
         };
