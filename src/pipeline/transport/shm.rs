@@ -287,10 +287,10 @@ impl ShmHub {
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
-                    // Called in a loop while a subscriber is full. iceoryx2 yields
-                    // 10 000 times between calls before it sleeps, which on a 2-core
-                    // machine takes CPU from the stage that would make room; after
-                    // SPIN this sleeps instead, with the subscriber's backoff.
+                    // Called in a loop while a subscriber is full. Between calls
+                    // iceoryx2 yields, and sleeps only after 10 000 of them, which on a
+                    // 2-core machine takes CPU from the stage that would make room;
+                    // after SPIN this sleeps instead, with a backoff.
                     if info.elapsed_time >= SPIN {
                         std::thread::sleep(publisher_backoff(info.elapsed_time));
                     }
