@@ -310,16 +310,15 @@ impl DisArgs {
     ) -> Result<crate::flow::DisOpticalFlow, crate::flow::FlowError> {
         use crate::flow::{DisOpticalFlow, DisParams, DisPreset};
         let with_overrides = |preset| self.apply(DisParams::preset(preset));
+        let fixed = |preset| DisOpticalFlow::with_params(with_overrides(preset));
         match self.preset.unwrap_or(default) {
             DisPresetArg::Auto => DisOpticalFlow::auto(
                 with_overrides(DisPreset::Medium),
                 with_overrides(DisPreset::Fast),
             ),
-            DisPresetArg::Ultrafast => {
-                DisOpticalFlow::with_params(with_overrides(DisPreset::Ultrafast))
-            }
-            DisPresetArg::Fast => DisOpticalFlow::with_params(with_overrides(DisPreset::Fast)),
-            DisPresetArg::Medium => DisOpticalFlow::with_params(with_overrides(DisPreset::Medium)),
+            DisPresetArg::Ultrafast => fixed(DisPreset::Ultrafast),
+            DisPresetArg::Fast => fixed(DisPreset::Fast),
+            DisPresetArg::Medium => fixed(DisPreset::Medium),
         }
     }
 

@@ -62,7 +62,8 @@ pub enum MotionError {
 /// True for a usable depth reading (the [`DepthImage`] convention: 0 marks invalid).
 #[inline]
 fn valid_depth(depth_m: f32) -> bool {
-    depth_m.is_finite() && depth_m > 0.0
+    // Without branching (it runs four times per sample): NaN fails both comparisons.
+    (depth_m > 0.0) & (depth_m < f32::INFINITY)
 }
 
 fn check_size<T>(
@@ -111,9 +112,7 @@ pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
         let (ix, iy) = (x as usize, y as usize);
         let i = iy * w + ix;
         let [a, b, c, d] = [data[i], data[i + 1], data[i + w], data[i + w + 1]];
-        // Valid (finite, > 0) without branching: NaN fails both comparisons.
-        let ok = |v: f32| (v > 0.0) & (v < f32::INFINITY);
-        if ok(a) & ok(b) & ok(c) & ok(d) {
+        if valid_depth(a) & valid_depth(b) & valid_depth(c) & valid_depth(d) {
             let lo = a.min(b).min(c.min(d)) as f64;
             let hi = a.max(b).max(c.max(d)) as f64;
             if hi <= lo * DEPTH_DISCONTINUITY_RATIO {
