@@ -10,8 +10,13 @@
 //!   and local;
 //! - `in_place` (iceoryx2): from just after the planes were written into the loaned
 //!   sample to the subscriber having validated the header and borrowed both planes in
-//!   shared memory without copying (`ShmSubscriber::recv_view`) — the transport's own
-//!   cost.
+//!   shared memory without copying (`ShmSubscriber::recv_view`). The subscriber sat idle
+//!   (blocked on the topic's event) while the publisher filled the sample, so on a VM
+//!   the time its core needs to wake grows with the fill time, hence with the size;
+//! - `in_place_steady` (iceoryx2): the same hop in a pipeline's steady state. The
+//!   subscriber works for [`WORK`] after each sample (longer than the largest fill), the
+//!   publisher fills the next sample meanwhile and sends it as soon as the subscriber is
+//!   done, so the subscriber waits only for the hop itself — the transport's own cost.
 //!
 //! Run: `cargo bench --bench transport`. Prints p50/p99 over 300 hops per case, then the
 //! criterion estimates (mean one-way time per hop).
@@ -27,6 +32,8 @@ use rigidflow::pipeline::transport::{ChannelConfig, Received, Subscriber, Transp
 
 const SIZES: [(usize, usize); 3] = [(320, 240), (640, 480), (1280, 720)];
 const TIMEOUT: Duration = Duration::from_secs(10);
+/// The simulated work of the `in_place_steady` subscriber after each sample.
+const WORK: Duration = Duration::from_millis(5);
 
 fn frame(w: usize, h: usize) -> RgbdFrame {
     RgbdFrame {
@@ -52,6 +59,7 @@ enum Case {
     LocalFull,
     ShmFull,
     ShmInPlace,
+    ShmInPlaceSteady,
 }
 
 impl Case {
@@ -60,9 +68,14 @@ impl Case {
             Case::LocalFull => "local/full",
             Case::ShmFull => "iceoryx2/full",
             Case::ShmInPlace => "iceoryx2/in_place",
+            Case::ShmInPlaceSteady => "iceoryx2/in_place_steady",
         }
     }
 }
+
+/// One publish of a hop: the one-way time when the publisher collected it itself
+/// (`in_place_steady`: the previous hop's), else `None` and the caller waits for the ack.
+type PublishFn = dyn FnMut(&mut RgbdFrame) -> Option<Duration>;
 
 /// A publisher and a subscriber thread for `case`; `hop()` runs one hop and returns
 /// its one-way time.
@@ -75,13 +88,14 @@ fn link(case: Case, w: usize, h: usize) -> Link {
     let cfg = ChannelConfig::offline(2);
     let epoch = Instant::now();
     let (ack_tx, ack_rx) = mpsc::channel::<Duration>();
+    let ack_rx = std::rc::Rc::new(ack_rx);
     let nanos = move || epoch.elapsed().as_nanos() as u64;
     let hub = match case {
         Case::LocalFull => None,
         _ => Some(ShmHub::new(&new_run_id()).expect("iceoryx2 hub")),
     };
     let local = Transport::local();
-    let mut publish: Box<dyn FnMut(&mut RgbdFrame)> = match (case, &hub) {
+    let mut publish: Box<PublishFn> = match (case, &hub) {
         (Case::LocalFull, _) => {
             let mut sub = local
                 .subscriber::<RgbdFrame>("frame", &cfg)
@@ -100,60 +114,90 @@ fn link(case: Case, w: usize, h: usize) -> Link {
             Box::new(move |f: &mut RgbdFrame| {
                 f.stamp_ns = nanos();
                 publisher.send(f).expect("send");
+                None
             })
         }
         (case, Some(hub)) => {
             let mut sub = hub
                 .subscriber::<RgbdFrame>("frame", &cfg)
                 .expect("subscriber");
-            std::thread::spawn(move || loop {
-                let lat = if case == Case::ShmFull {
-                    match sub.recv(TIMEOUT) {
-                        Ok(Received::Item(f)) => nanos() - f.stamp_ns,
-                        _ => break,
+            std::thread::spawn(move || {
+                // The steady publisher waits for the previous hop's ack before each
+                // send; this one lets the first go.
+                if case == Case::ShmInPlaceSteady && ack_tx.send(Duration::ZERO).is_err() {
+                    return;
+                }
+                loop {
+                    let lat = if case == Case::ShmFull {
+                        match sub.recv(TIMEOUT) {
+                            Ok(Received::Item(f)) => nanos() - f.stamp_ns,
+                            _ => break,
+                        }
+                    } else {
+                        let r = sub.recv_view(TIMEOUT, |v| {
+                            let color = v.plane_ref::<[u8; 3]>(0, "color").ok().flatten();
+                            let depth = v.plane_ref::<f32>(1, "depth_m").ok().flatten();
+                            // Touch both planes (a pixel each) as a consumer would.
+                            let touched = color.map_or(0, |c| c.data[c.data.len() / 2][0] as u64)
+                                + depth.map_or(0, |d| d.data[d.data.len() / 2].to_bits() as u64);
+                            std::hint::black_box(touched);
+                            nanos() - v.header().stamp_next_ns
+                        });
+                        match r {
+                            Ok(Received::Item(lat)) => lat,
+                            _ => break,
+                        }
+                    };
+                    if case == Case::ShmInPlaceSteady {
+                        let start = Instant::now();
+                        while start.elapsed() < WORK {
+                            std::hint::spin_loop();
+                        }
                     }
-                } else {
-                    let r = sub.recv_view(TIMEOUT, |v| {
-                        let color = v.plane_ref::<[u8; 3]>(0, "color").ok().flatten();
-                        let depth = v.plane_ref::<f32>(1, "depth_m").ok().flatten();
-                        // Touch both planes (a pixel each) as a consumer would.
-                        let touched = color.map_or(0, |c| c.data[c.data.len() / 2][0] as u64)
-                            + depth.map_or(0, |d| d.data[d.data.len() / 2].to_bits() as u64);
-                        std::hint::black_box(touched);
-                        nanos() - v.header().stamp_next_ns
-                    });
-                    match r {
-                        Ok(Received::Item(lat)) => lat,
-                        _ => break,
+                    if ack_tx.send(Duration::from_nanos(lat)).is_err() {
+                        break;
                     }
-                };
-                if ack_tx.send(Duration::from_nanos(lat)).is_err() {
-                    break;
                 }
             });
             let mut publisher = hub
                 .publisher::<RgbdFrame>("frame", &cfg)
                 .expect("publisher");
+            let steady = case == Case::ShmInPlaceSteady;
+            let ack_rx = ack_rx.clone();
             Box::new(move |f: &mut RgbdFrame| {
                 f.stamp_ns = nanos();
+                let mut previous = None;
                 publisher
-                    .send_probed(f, |h| h.stamp_next_ns = nanos())
+                    .send_probed(f, |h| {
+                        if steady {
+                            // The sample is filled: wait (spinning, so this core stays
+                            // awake) until the subscriber has finished its work.
+                            previous = loop {
+                                match ack_rx.try_recv() {
+                                    Ok(lat) => break Some(lat),
+                                    Err(mpsc::TryRecvError::Empty) => std::hint::spin_loop(),
+                                    Err(e) => panic!("subscriber gone: {e}"),
+                                }
+                            };
+                        }
+                        h.stamp_next_ns = nanos()
+                    })
                     .expect("send");
+                previous
             })
         }
         (_, None) => unreachable!("iceoryx2 cases have a hub"),
     };
     let mut f = frame(w, h);
     // Warm up: connections, the data segment's growth to the frame size, page faults.
+    let mut hop = move |f: &mut RgbdFrame| {
+        publish(f).unwrap_or_else(|| ack_rx.recv_timeout(TIMEOUT).expect("ack"))
+    };
     for _ in 0..20 {
-        publish(&mut f);
-        ack_rx.recv_timeout(TIMEOUT).expect("ack");
+        hop(&mut f);
     }
     Link {
-        send: Box::new(move |f| {
-            publish(f);
-            ack_rx.recv_timeout(TIMEOUT).expect("ack")
-        }),
+        send: Box::new(hop),
         _hub: hub,
     }
 }
@@ -172,7 +216,12 @@ fn percentiles(case: Case, w: usize, h: usize) {
 }
 
 fn bench(c: &mut Criterion) {
-    let cases = [Case::ShmInPlace, Case::ShmFull, Case::LocalFull];
+    let cases = [
+        Case::ShmInPlaceSteady,
+        Case::ShmInPlace,
+        Case::ShmFull,
+        Case::LocalFull,
+    ];
     for case in cases {
         for (w, h) in SIZES {
             percentiles(case, w, h);

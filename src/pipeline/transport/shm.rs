@@ -11,6 +11,10 @@
 //!   machine never see each other. Both sides open-or-create a service with the same
 //!   settings (derived from [`ChannelConfig`] alone), so a subscriber in one process and
 //!   its publisher in another (`rigidflow stage NAME`) may start in either order.
+//! - Beside each topic's publish-subscribe service is an event service
+//!   (`…/<message>/ready`): the publisher notifies it after each sample and a waiting
+//!   subscriber blocks on it, so it wakes as soon as a sample is there instead of polling
+//!   with sleeps (which took up to a sleep's length per hop, and the CPU of the yields).
 //! - Offline: no safe overflow and [`BackpressureStrategy::RetryUntilDelivered`]: the
 //!   publisher waits for a full subscriber. While it waits it checks every
 //!   [`LIVENESS_PERIOD`] whether a node of the service died; if so the dead node's
@@ -32,6 +36,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::listener::{Listener as IoxListener, ListenerWaitError};
+use iceoryx2::port::notifier::Notifier as IoxNotifier;
 use iceoryx2::port::publisher::Publisher as IoxPublisher;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::port::BackpressureAction;
@@ -46,6 +52,7 @@ use crate::pipeline::wire::{self, SampleHeader, Wire, WireLimits, WireView, PLAN
 type Ipc = ipc_threadsafe::Service;
 type Service = PubSubService<Ipc, [u8], SampleHeader>;
 type Sample = IoxSample<Ipc, [u8], SampleHeader>;
+type ReadyService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 
 /// Most subscribers of one topic (frame has two readers; room for viewers and restarts).
 pub const MAX_SUBSCRIBERS: usize = 8;
@@ -56,10 +63,9 @@ pub const MAX_PUBLISHERS: usize = 2;
 pub const MAX_NODES: usize = 16;
 /// How often a waiting publisher or subscriber checks for dead peers.
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(100);
-/// A subscriber yields (instead of sleeping) for this long after the last sample, which
-/// keeps the hop latency in microseconds while samples flow.
+/// A publisher waiting for room retries without sleeping for this long.
 const SPIN: Duration = Duration::from_micros(50);
-/// Longest sleep of a waiting subscriber.
+/// Longest sleep of a waiting publisher.
 const MAX_SLEEP: Duration = Duration::from_millis(1);
 /// Sleep of a publisher that has waited `elapsed` for room: an eighth of the wait so far
 /// (so it oversleeps by at most about 12 %), between 10 µs and [`MAX_SLEEP`].
@@ -254,6 +260,22 @@ impl ShmHub {
             })
     }
 
+    /// The event service beside `topic`'s publish-subscribe service: a publisher notifies
+    /// it after each sample, so a waiting subscriber wakes at once instead of polling.
+    fn ready_service<M: Wire>(&self, topic: &str) -> Result<ReadyService, TransportError> {
+        let name = format!("{}/ready", self.service_name::<M>(topic));
+        let service_name =
+            ServiceName::new(&name).map_err(|e| iox_err(format!("service name {name}"), e))?;
+        let node = self.inner.node.lock().unwrap_or_else(|e| e.into_inner());
+        node.service_builder(&service_name)
+            .event()
+            .max_notifiers(MAX_PUBLISHERS)
+            .max_listeners(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| iox_err(format!("open or create event service {name}"), e))
+    }
+
     /// Publishers of `M` on `topic` now, without opening a port (start-up of the
     /// multi-process layout: a stage creates its publisher once its inputs are connected).
     pub fn publisher_count<M: Wire>(
@@ -320,8 +342,19 @@ impl ShmHub {
                 e,
             )
         })?;
+        let ready = self
+            .ready_service::<M>(topic)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| {
+                iox_err(
+                    format!("create notifier on {}/ready", self.service_name::<M>(topic)),
+                    e,
+                )
+            })?;
         Ok(ShmPublisher {
             port: Some(port),
+            ready,
             hub: self.inner.clone(),
             service,
             topic: self.service_name::<M>(topic),
@@ -350,8 +383,19 @@ impl ShmHub {
                     e,
                 )
             })?;
+        let ready = self
+            .ready_service::<M>(topic)?
+            .listener_builder()
+            .create()
+            .map_err(|e| {
+                iox_err(
+                    format!("create listener on {}/ready", self.service_name::<M>(topic)),
+                    e,
+                )
+            })?;
         Ok(ShmSubscriber {
             port,
+            ready,
             service,
             topic: self.service_name::<M>(topic),
             limits: cfg.limits(),
@@ -395,6 +439,8 @@ fn cleanup_service(service: &Service) -> usize {
 pub struct ShmPublisher<M> {
     /// `None` only during `Drop`.
     port: Option<IoxPublisher<Ipc, [u8], SampleHeader>>,
+    /// Wakes this topic's waiting subscribers after each sample.
+    ready: IoxNotifier<Ipc>,
     hub: Arc<HubInner>,
     service: Arc<Service>,
     topic: String,
@@ -444,6 +490,9 @@ impl<M: Wire> ShmPublisher<M> {
             .send()
             .map_err(|e| iox_err(format!("send on {}", self.topic), e))?;
         self.publish_count += 1;
+        // The sample is delivered; a missed wake-up only costs latency (a subscriber
+        // also wakes every LIVENESS_PERIOD), so a failed notification is not an error.
+        let _ = self.ready.notify();
         if self.dead_seen.swap(false, Ordering::SeqCst) {
             let dead = cleanup_service(&self.service);
             return Err(TransportError::SubscriberDead {
@@ -531,6 +580,8 @@ impl<M> Drop for ShmPublisher<M> {
 /// Subscriber of the iceoryx2 transport.
 pub struct ShmSubscriber<M> {
     port: IoxSubscriber<Ipc, [u8], SampleHeader>,
+    /// Woken by the topic's publishers after each sample.
+    ready: IoxListener<Ipc>,
     service: Arc<Service>,
     topic: String,
     limits: WireLimits,
@@ -580,15 +631,15 @@ impl<M: Wire> ShmSubscriber<M> {
         Ok(Some(Next::Sample(sample)))
     }
 
-    /// Waits for the next sample: yields briefly, then sleeps with a growing backoff,
-    /// checking for a lost or dead publisher every [`LIVENESS_PERIOD`].
+    /// Waits for the next sample, blocked on the topic's event service (a publisher
+    /// notifies after each sample), checking for a lost or dead publisher every
+    /// [`LIVENESS_PERIOD`].
     fn next(&mut self, timeout: Duration) -> Result<Next, TransportError> {
         if self.ended {
             return Ok(Next::End);
         }
         let start = Instant::now();
         let mut next_check = LIVENESS_PERIOD.min(timeout);
-        let mut sleep = Duration::from_micros(10);
         loop {
             if let Some(next) = self.try_receive()? {
                 return Ok(next);
@@ -616,12 +667,13 @@ impl<M: Wire> ShmSubscriber<M> {
             if waited >= timeout {
                 return Ok(Next::Timeout);
             }
-            if waited < SPIN {
-                std::thread::yield_now();
-            } else {
-                let left = timeout.saturating_sub(waited);
-                std::thread::sleep(sleep.min(left));
-                sleep = (sleep * 2).min(MAX_SLEEP);
+            // A notification that came after the `try_receive` above is still pending,
+            // so this returns at once; one for a sample already taken wakes it once for
+            // nothing. Either way the loop looks again.
+            let wait = timeout.min(next_check).saturating_sub(waited);
+            match self.ready.timed_wait(|_| {}, wait) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(iox_err(format!("wait on {}/ready", self.topic), e)),
             }
         }
     }
