@@ -568,7 +568,7 @@ pub struct TrainArgs {
         default_value = "models/rtn.safetensors"
     )]
     pub output: PathBuf,
-    /// Optimiser steps in total [default: 1200]. With --resume the total to reach
+    /// Optimiser steps in total [default: 2400]. With --resume the total to reach
     /// (default: the checkpoint's), so a finished run can be continued to more steps.
     #[arg(long, value_name = "N")]
     pub steps: Option<usize>,
@@ -579,10 +579,10 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
     /// Seed of the data, the initialisation and the batch order.
-    #[arg(long, default_value_t = 2018)]
+    #[arg(long, default_value_t = 2019)]
     pub seed: u64,
     /// Distinct synthetic pairs held in memory.
-    #[arg(long, default_value_t = 1800)]
+    #[arg(long, default_value_t = 3600)]
     pub pairs: usize,
     /// Channel-width multiplier (1.0 = the paper's 32…1024 channels).
     #[arg(long, default_value_t = 0.25)]

@@ -15,9 +15,6 @@ use crate::rtn::{
     load_checkpoint, train_with, RtnConfig, TrainConfig, TrainEvent, TrainOptions, ValidationReport,
 };
 
-/// Steps of a fresh run when `--steps` is not given.
-const DEFAULT_STEPS: usize = 1200;
-
 /// The checkpoint folder: `--checkpoint-dir`, else the output with extension `.ckpt`.
 fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
     args.checkpoint_dir
@@ -42,6 +39,27 @@ fn append_validation(dir: &Path, report: &ValidationReport) -> anyhow::Result<()
     Ok(())
 }
 
+/// The configuration of a fresh run from the command line (the defaults give
+/// [`TrainConfig::shipped`]).
+fn fresh_config(args: &TrainArgs) -> TrainConfig {
+    TrainConfig {
+        rtn: RtnConfig {
+            width_multiplier: args.width_multiplier,
+            input_width: args.input_width,
+            input_height: args.input_height,
+        },
+        steps: args.steps.unwrap_or(TrainConfig::default().steps),
+        batch: args.batch,
+        lr: args.lr,
+        seed: args.seed,
+        pairs: args.pairs,
+        static_camera_fraction: args.static_camera_fraction,
+        frame_intervals: args.frame_intervals.clone(),
+        identical_view_fraction: args.identical_view_fraction,
+        ..TrainConfig::default()
+    }
+}
+
 /// Runs `train`.
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
     let resume = match &args.resume {
@@ -55,22 +73,7 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
         Some(state) => state
             .config
             .with_steps(args.steps.unwrap_or(state.config.steps)),
-        None => TrainConfig {
-            rtn: RtnConfig {
-                width_multiplier: args.width_multiplier,
-                input_width: args.input_width,
-                input_height: args.input_height,
-            },
-            steps: args.steps.unwrap_or(DEFAULT_STEPS),
-            batch: args.batch,
-            lr: args.lr,
-            seed: args.seed,
-            pairs: args.pairs,
-            static_camera_fraction: args.static_camera_fraction,
-            frame_intervals: args.frame_intervals.clone(),
-            identical_view_fraction: args.identical_view_fraction,
-            ..TrainConfig::default()
-        },
+        None => fresh_config(args),
     };
     cfg.rtn.validate().context("network shape")?;
     let device = args.device.open().context("--device")?;
@@ -175,6 +178,14 @@ mod tests {
     struct Cli {
         #[command(flatten)]
         args: TrainArgs,
+    }
+
+    #[test]
+    fn the_default_command_is_the_shipped_recipe() {
+        // Proves that `rigidflow train` with no options trains models/rtn.safetensors's
+        // configuration, so the model card's regeneration command is just that.
+        let cli = Cli::try_parse_from(["train"]).unwrap();
+        assert_eq!(fresh_config(&cli.args), TrainConfig::shipped());
     }
 
     fn args(out: &Path, extra: &[&str]) -> TrainArgs {

@@ -77,36 +77,32 @@ pub struct TrainConfig {
 }
 
 impl Default for TrainConfig {
-    /// The default recipe of `rigidflow train`: the shipped model's settings
-    /// ([`TrainConfig::shipped`]) plus the paper's frame intervals and identical views.
+    /// The default recipe of `rigidflow train`: the shipped model's
+    /// ([`TrainConfig::shipped`]).
     fn default() -> Self {
-        Self {
-            frame_intervals: PAPER_FRAME_INTERVALS.to_vec(),
-            identical_view_fraction: PAPER_IDENTICAL_VIEW_FRACTION,
-            ..Self::shipped()
-        }
+        Self::shipped()
     }
 }
 
 impl TrainConfig {
     /// Exactly the settings that trained `models/rtn.safetensors` (models/README.md):
-    /// frame interval 1 only and no identical views.
+    /// 2 400 steps over 3 600 pairs with the paper's frame intervals and identical views.
     pub fn shipped() -> Self {
         Self {
             rtn: RtnConfig::default(),
-            steps: 1200,
+            steps: 2400,
             batch: 8,
             lr: 1e-3,
-            seed: 2018,
-            pairs: 1800,
+            seed: 2019,
+            pairs: 3600,
             presets: SynthPreset::ALL.to_vec(),
             static_camera_fraction: 0.2,
             mix_depth_noise: true,
             pose_weight: 100.0,
             rotation_weight: 100.0,
             backward_probability: 0.5,
-            frame_intervals: vec![1],
-            identical_view_fraction: 0.0,
+            frame_intervals: PAPER_FRAME_INTERVALS.to_vec(),
+            identical_view_fraction: PAPER_IDENTICAL_VIEW_FRACTION,
         }
     }
 
@@ -656,6 +652,8 @@ mod tests {
             pairs: 2,
             presets: vec![SynthPreset::High],
             backward_probability: 0.0,
+            frame_intervals: vec![1],
+            identical_view_fraction: 0.0,
             ..TrainConfig::shipped()
         }
     }
