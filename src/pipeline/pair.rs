@@ -183,6 +183,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             &ego,
             verify.rigid_below_px,
             verify.moving_above_px,
+            // Occluded pixels are outside the refinements and the alignment anyway.
+            None,
         );
         let mut second = refine_input;
         second.rigidity0 = Some(&mask);
@@ -248,6 +250,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             &motion.ego_motion_flow,
             verify.output_rigid_below_px,
             verify.moving_above_px,
+            result.as_ref().ok().map(|r| &r.occlusion),
         ),
         (Some(mask0), _, _) => mask0.clone(),
         (None, _, _) => Mask::filled(f0.color.width, f0.color.height, 255),
@@ -283,20 +286,26 @@ fn compose(inputs: &PairInputs, cam1_from_cam0: &Se3) -> Result<MotionFields, Pa
 /// where a pixel called rigid disagrees by more than `moving_above_px` it is moving, and
 /// elsewhere (or where either flow is unknown) the mask stands. A learned mask errs on
 /// unseen objects and scenes; the flow residual is evidence the network did not see.
+/// A pixel marked in `occlusion` (255: the flow fails the forward-backward check) is not
+/// made moving: its residual says more about the flow than about the pixel (DIS drags a
+/// mover's flow into the static pixels it uncovers and covers).
 pub fn verify_rigidity(
     rigidity: &Mask,
     optical_flow: &FlowField,
     ego_motion_flow: &FlowField,
     rigid_below_px: f32,
     moving_above_px: f32,
+    occlusion: Option<&Mask>,
 ) -> Mask {
     let mut out = rigidity.clone();
+    let occluded = |i: usize| occlusion.is_some_and(|m| m.data.get(i).is_some_and(|&o| o != 0));
     let pixels = out
         .data
         .iter_mut()
         .zip(&optical_flow.data)
-        .zip(&ego_motion_flow.data);
-    for ((rigid, flow), ego) in pixels {
+        .zip(&ego_motion_flow.data)
+        .enumerate();
+    for (i, ((rigid, flow), ego)) in pixels {
         let (ex, ey) = (flow[0] - ego[0], flow[1] - ego[1]);
         // Flow differences are far from overflow; sqrt is much cheaper than hypot.
         let residual_px = (ex * ex + ey * ey).sqrt();
@@ -305,7 +314,7 @@ pub fn verify_rigidity(
         }
         if residual_px < rigid_below_px {
             *rigid = 255;
-        } else if residual_px > moving_above_px {
+        } else if residual_px > moving_above_px && !occluded(i) {
             *rigid = 0;
         }
     }
@@ -348,7 +357,12 @@ mod tests {
             ],
         )
         .unwrap();
-        let out = verify_rigidity(&mask, &flow, &ego, 0.5, 3.0);
+        let out = verify_rigidity(&mask, &flow, &ego, 0.5, 3.0, None);
         assert_eq!(out.data, vec![255, 0, 0, 255, 0]);
+        // With pixel 1's flow inconsistent (occluded) its residual of 5 px is no evidence:
+        // it stays rigid; an occluded pixel that agrees is still made rigid (pixel 0).
+        let occlusion = Plane::from_vec(5, 1, vec![255, 255, 0, 0, 0]).unwrap();
+        let out = verify_rigidity(&mask, &flow, &ego, 0.5, 3.0, Some(&occlusion));
+        assert_eq!(out.data, vec![255, 255, 0, 255, 0]);
     }
 }
