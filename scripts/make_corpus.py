@@ -232,7 +232,6 @@ ANY = {"min": 0}
 JUDGED = {
     "trunc_at_1_of_3": {"pairs": 0}, "trunc_at_1_of_2": {"pairs": 1}, "trunc_at_2_of_3": {"pairs": 1},
     "trunc_inside_chunk_records": {"pairs": 3},
-    "trunc_zstd_half": {"exit": 3, "stderr": ["{file}", "data loss"], "pairs": 1},
     # A damaged chunk is reported and skipped; the chunk index leads on to the rest.
     "flip_in_image_pixels": {"stderr": ["{file}", "data loss"]},
     "flip_inner_opcode": {"exit": 0, "stderr": [], "pairs": 2},
@@ -336,7 +335,12 @@ def main():
     base = bytearray((out / "base.mcap").read_bytes())
     (out / "base.mcap").unlink()
     case("valid_base", base, 0, [], pairs=3, why="the uncompressed re-write of the synth log is valid: 3 pairs")
-    zbase = bytearray(synth.read_bytes())
+    # The zstd cases damage a log that is one zstd chunk (rigidflow synth writes a chunk
+    # per frame and keeps its ground truth apart): the input topics, re-written so.
+    write(out / "zbase.tmp", base_msgs, compression=CompressionType.ZSTD, chunk_size=1 << 30)
+    zbase = bytearray((out / "zbase.tmp").read_bytes())
+    (out / "zbase.tmp").unlink()
+    assert len(chunks(zbase)) == 1
     n = len(base)
     recs = top_records(base)
     chs = chunks(base)
@@ -372,7 +376,7 @@ def main():
         "inspect of a half file reports how much it read", args=INSPECT)
     zn = len(zbase)
     cut("trunc_zstd_half", zn // 2, 1, ["{file}"], None,
-        "the synth log is one zstd chunk: cut in half, nothing is readable", src=zbase)
+        "a log that is one zstd chunk: cut in half, nothing is readable", src=zbase)
     cut("trunc_zstd_in_summary", summary_start(zbase) + 30, 3, lost, 3,
         "zstd log cut inside its summary: the one chunk is complete", src=zbase)
 

@@ -323,8 +323,9 @@ fn records_above_the_allocation_limit_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("in.mcap");
     let log_s = log.to_str().unwrap();
+    // 640×480: each frame's colour and depth (2.1 MB) is a chunk above the 1 MiB limit.
     let synth = rigidflow(&[
-        "synth", "--frames", "6", "--width", "160", "--height", "120", "-o", log_s,
+        "synth", "--frames", "6", "--width", "640", "--height", "480", "-o", log_s,
     ]);
     assert_eq!(synth.code, 0, "{}", synth.stderr);
     let out = dir.path().join("out.mcap");

@@ -268,11 +268,11 @@ fn reading_ahead_yields_the_same_messages_and_damage_as_reading_one_chunk_at_a_t
     }
 }
 
-/// `messages_of` yields every message in the same order with the same topic and time
-/// (so places in the stream, which the RGB-D association refers to, hold), with the data
-/// of the chosen topics byte for byte and none of the others'.
+/// `messages_of` yields the messages of the chosen topics in the same order, with the
+/// same times and data byte for byte; the other topics' messages, where they come at
+/// all, come without data.
 #[test]
-fn messages_of_keeps_every_place_and_only_the_chosen_payloads() {
+fn messages_of_yields_the_chosen_topics_whole_and_no_other_payload() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("mid.mcap");
     synth_ok(&log, ("mid", "4", "3"), ("64", "48"), &[]);
@@ -281,6 +281,7 @@ fn messages_of_keeps_every_place_and_only_the_chosen_payloads() {
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 9 / 10]).unwrap();
     let chosen = ["/camera/color/image_raw", "/gt/rigidity"];
+    let is_chosen = |m: &mcap::Message| chosen.contains(&m.channel.topic.as_str());
     for (path, mode) in [(&log, ReadMode::Indexed), (&cut, ReadMode::Linear)] {
         let reader = LogReader::open(path).unwrap();
         assert_eq!(reader.mode(), mode);
@@ -290,28 +291,81 @@ fn messages_of_keeps_every_place_and_only_the_chosen_payloads() {
             .unwrap()
             .map_while(Result::ok)
             .collect();
-        assert_eq!(all.len(), some.len());
-        let mut kept = 0;
-        for (a, s) in all.iter().zip(&some) {
+        let want: Vec<_> = all.iter().filter(|m| is_chosen(m)).collect();
+        let got: Vec<_> = some.iter().filter(|m| is_chosen(m)).collect();
+        assert_eq!(want.len(), got.len());
+        for (a, s) in want.iter().zip(&got) {
             assert_eq!(
-                (&a.channel.topic, a.log_time, a.sequence),
-                (&s.channel.topic, s.log_time, s.sequence)
+                (&a.channel.topic, a.log_time, a.sequence, &a.data),
+                (&s.channel.topic, s.log_time, s.sequence, &s.data)
             );
-            if chosen.contains(&a.channel.topic.as_str()) {
-                assert_eq!(a.data, s.data, "{}", a.channel.topic);
-                kept += 1;
-            } else {
-                assert!(
-                    !a.data.is_empty() && s.data.is_empty(),
-                    "{}",
-                    a.channel.topic
-                );
-            }
         }
+        assert!(some
+            .iter()
+            .filter(|m| !is_chosen(m))
+            .all(|m| m.data.is_empty()));
         // Three frames: colour and rigidity on each (the cut log loses some at its end).
         match mode {
-            ReadMode::Indexed => assert_eq!(kept, 6),
-            ReadMode::Linear => assert!(kept >= 2, "{kept}"),
+            ReadMode::Indexed => assert_eq!(got.len(), 6),
+            ReadMode::Linear => assert!(got.len() >= 2, "{}", got.len()),
         }
     }
+}
+
+/// synth writes its ground truth in chunks of their own, and reading the RGB-D stream
+/// through the index never reads them: with every ground-truth-only chunk damaged, a
+/// full read reports the damage while `messages_of` the colour and depth topics reads
+/// all their messages without an error, and the frames decode the same.
+#[test]
+fn reading_the_rgbd_stream_skips_the_ground_truth_chunks_unread() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("high.mcap");
+    synth_ok(&log, ("high", "3", "4"), ("64", "48"), &[]);
+    let reader = LogReader::open(&log).unwrap();
+    let summary = reader.summary().unwrap();
+    let topic_of = |id: &u16| summary.channels[id].topic.clone();
+    let mut bytes = std::fs::read(&log).unwrap();
+    let mut damaged = 0;
+    for chunk in &summary.chunk_indexes {
+        let topics: Vec<String> = chunk.message_index_offsets.keys().map(topic_of).collect();
+        assert!(!topics.is_empty());
+        let gt = topics.iter().filter(|t| t.starts_with("/gt/")).count();
+        // No chunk mixes the ground truth with the input contract.
+        assert!(gt == 0 || gt == topics.len(), "{topics:?}");
+        if gt > 0 {
+            let at = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
+            bytes[at] ^= 0x5a;
+            damaged += 1;
+        }
+    }
+    assert!(damaged >= 3, "{damaged} ground-truth chunks");
+    let bad = dir.path().join("bad_gt.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+    let reader = LogReader::open(&bad).unwrap();
+    let full = listing(reader.messages().unwrap());
+    assert_eq!(full.iter().filter(|m| m.is_err()).count(), damaged);
+    let rgbd = [
+        "/camera/color/image_raw",
+        "/camera/aligned_depth_to_color/image_raw",
+    ];
+    let read = listing(reader.messages_of(&rgbd).unwrap());
+    assert!(read.iter().all(|m| m.is_ok()), "{read:?}");
+    let kept = read
+        .iter()
+        .flatten()
+        .filter(|(topic, _, len)| rgbd.contains(&topic.as_str()) && *len > 0)
+        .count();
+    assert_eq!(kept, 8, "four frames of colour and depth");
+    // The frames decode as from the intact log (the scan reads every chunk, so it
+    // reports the damage).
+    let intact = frames(&log, &RgbdOptions::default());
+    let s = scan(&reader, |_| {}).unwrap();
+    assert!(s.damage.is_some());
+    let streams = s.rgbd_streams(&bad, &RgbdOptions::default()).unwrap();
+    let from_bad: Vec<_> = RgbdReader::new(&reader, &streams)
+        .unwrap()
+        .map(|f| f.unwrap())
+        .collect();
+    assert_eq!(intact.len(), 4);
+    assert!(intact == from_bad);
 }

@@ -35,7 +35,10 @@ fn config(args: &SynthArgs) -> anyhow::Result<SynthConfig> {
     Ok(cfg)
 }
 
-/// Writes frame t (input contract + `/gt/rigidity`) and, when given, its pair's ground truth.
+/// Writes frame t (input contract + `/gt/rigidity`) and, when given, its pair's ground
+/// truth. The input contract and the ground truth go in chunks of their own, so a run
+/// that reads only the RGB-D stream never decompresses the ground truth (5.5 of the
+/// 7.7 MB of a 640×480 step, before compression).
 pub fn write_step(
     writer: &mut LogWriter,
     frame: &SynthFrame,
@@ -61,6 +64,7 @@ pub fn write_step(
         CAMERA_FRAME,
         &frame.world_from_camera,
     )?;
+    writer.end_chunk()?;
     writer.write_mono8(topics::GT_RIGIDITY, t, CAMERA_FRAME, &frame.rigidity)?;
     if let Some(gt) = pair {
         writer.write_f32(topics::GT_OPTICAL_FLOW, t, CAMERA_FRAME, &gt.optical_flow)?;
@@ -79,7 +83,7 @@ pub fn write_step(
             &gt.cam1_from_cam0,
         )?;
     }
-    Ok(())
+    writer.end_chunk()
 }
 
 /// Writes an RGB8 image as PNG.

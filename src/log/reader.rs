@@ -145,12 +145,13 @@ impl LogReader {
         self.open_messages(true)
     }
 
-    /// [`Self::messages`] where only the messages of `topics` carry their data; the
-    /// others come with empty data, so every message keeps its place in the stream (the
-    /// RGB-D association refers to places) while the payloads nobody reads, such as a
-    /// synth log's ground-truth flow, are never copied out of their chunk.
-    /// (A log read without its index, linearly, decodes every record anyway; its other
-    /// messages lose their data after the read.)
+    /// [`Self::messages`] for the messages of `topics`; messages of other topics may come
+    /// with empty data or not at all. Through the index, a chunk whose message index
+    /// shows none of `topics` is skipped unread (a synth log keeps its ground truth in
+    /// chunks of its own, so the RGB-D pass never decompresses it), and the other
+    /// topics' messages in the chunks read come without data, never copied out. A log
+    /// read linearly decodes every record; its other messages lose their data after the
+    /// read. Callers count places per topic, which is the same either way.
     pub fn messages_of(&self, topics: &[&str]) -> Result<MessageIter, LogError> {
         let mut iter = self.open_messages(false)?;
         match &mut iter.inner {
@@ -344,7 +345,18 @@ impl MessageIter {
                 } else {
                     1
                 };
-                let next: Vec<ChunkIndex> = (0..batch).filter_map(|_| chunks.pop()).collect();
+                let mut next: Vec<ChunkIndex> = Vec::with_capacity(batch);
+                while next.len() < batch {
+                    let Some(index) = chunks.pop() else { break };
+                    if keep.as_ref().is_some_and(|k| holds_none_of(&index, k)) {
+                        // Nothing in it is wanted: it is not even read (its messages would
+                        // all come without data).
+                        self.bytes_read
+                            .fetch_add(index.chunk_length, Ordering::Relaxed);
+                        continue;
+                    }
+                    next.push(index);
+                }
                 let (file, channels, max, keep) =
                     (&*file, &*channels, *max_record_bytes, keep.as_ref());
                 let read: Vec<ChunkRead> = if next.len() > 1 {
@@ -380,6 +392,16 @@ impl MessageIter {
             }
         }
     }
+}
+
+/// Whether the chunk's message index shows that it holds no message of the `keep`
+/// channels. A chunk without message indexes might hold anything, so it is read.
+fn holds_none_of(index: &ChunkIndex, keep: &std::collections::HashSet<u16>) -> bool {
+    !index.message_index_offsets.is_empty()
+        && !index
+            .message_index_offsets
+            .keys()
+            .any(|id| keep.contains(id))
 }
 
 /// A chunk's messages and the bytes read, or why it could not be read.

@@ -96,7 +96,6 @@ impl TopicSummary {
 #[derive(Clone, Debug)]
 struct StampedRef {
     stamp_ns: u64,
-    ordinal: u64,
     index_on_topic: u64,
 }
 
@@ -318,7 +317,6 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
                 .or_default()
                 .push(StampedRef {
                     stamp_ns,
-                    ordinal,
                     index_on_topic: index,
                 });
         }
@@ -346,8 +344,6 @@ pub struct Association {
     pub color_stamp_ns: u64,
     /// Depth header stamp, nanoseconds.
     pub depth_stamp_ns: u64,
-    color_ordinal: u64,
-    depth_ordinal: u64,
     color_index: u64,
     depth_index: u64,
 }
@@ -625,8 +621,6 @@ impl LogScan {
             .map(|&(ic, id)| Association {
                 color_stamp_ns: c_refs[ic].stamp_ns,
                 depth_stamp_ns: d_refs[id].stamp_ns,
-                color_ordinal: c_refs[ic].ordinal,
-                depth_ordinal: d_refs[id].ordinal,
                 color_index: c_refs[ic].index_on_topic,
                 depth_index: d_refs[id].index_on_topic,
             })
@@ -674,8 +668,12 @@ pub struct RgbdReader<'a> {
     streams: &'a RgbdStreams,
     path: std::path::PathBuf,
     messages: super::MessageIter,
-    ordinal: u64,
-    wanted: HashMap<u64, (usize, bool)>,
+    /// Messages seen so far on the colour and on the depth topic.
+    seen_on_topic: (u64, u64),
+    /// The pair each wanted colour message (by its index on the topic) belongs to.
+    wanted_color: HashMap<u64, usize>,
+    /// The pair each wanted depth message (by its index on the topic) belongs to.
+    wanted_depth: HashMap<u64, usize>,
     pending: HashMap<usize, PendingPair>,
     ready: BTreeMap<usize, Result<RgbdFrame, LogError>>,
     next_pair: usize,
@@ -685,18 +683,22 @@ pub struct RgbdReader<'a> {
 impl<'a> RgbdReader<'a> {
     /// Starts the decoding pass over `reader` for `streams`.
     pub fn new(reader: &LogReader, streams: &'a RgbdStreams) -> Result<Self, LogError> {
-        let mut wanted = HashMap::with_capacity(streams.pairs.len() * 2);
+        // Messages are matched by their place on their own topic, which does not depend
+        // on what of the other topics the reader skips.
+        let mut wanted_color = HashMap::with_capacity(streams.pairs.len());
+        let mut wanted_depth = HashMap::with_capacity(streams.pairs.len());
         for (i, p) in streams.pairs.iter().enumerate() {
-            wanted.insert(p.color_ordinal, (i, true));
-            wanted.insert(p.depth_ordinal, (i, false));
+            wanted_color.insert(p.color_index, i);
+            wanted_depth.insert(p.depth_index, i);
         }
         Ok(Self {
             streams,
             path: reader.path().to_path_buf(),
             // Only colour and depth are read here; camera info came from the scan.
             messages: reader.messages_of(&[&streams.color_topic, &streams.depth_topic])?,
-            ordinal: 0,
-            wanted,
+            seen_on_topic: (0, 0),
+            wanted_color,
+            wanted_depth,
             pending: HashMap::new(),
             ready: BTreeMap::new(),
             next_pair: 0,
@@ -804,9 +806,18 @@ impl Iterator for RgbdReader<'_> {
                     return Some(Err(e));
                 }
                 Some(Ok(message)) => {
-                    let ordinal = self.ordinal;
-                    self.ordinal += 1;
-                    let Some(&(pair, is_color)) = self.wanted.get(&ordinal) else {
+                    let topic = message.channel.topic.as_str();
+                    let is_color = topic == self.streams.color_topic;
+                    let (counter, wanted) = if is_color {
+                        (&mut self.seen_on_topic.0, &self.wanted_color)
+                    } else if topic == self.streams.depth_topic {
+                        (&mut self.seen_on_topic.1, &self.wanted_depth)
+                    } else {
+                        continue;
+                    };
+                    let index = *counter;
+                    *counter += 1;
+                    let Some(&pair) = wanted.get(&index) else {
                         continue;
                     };
                     let slot = self.pending.entry(pair).or_default();

@@ -327,6 +327,14 @@ impl LogWriter {
         self.write(topic, super::schema::TF_MESSAGE, stamp_ns, &msg)
     }
 
+    /// Closes the chunk being written (if any), so the next message starts a new one.
+    /// A writer keeps topics that readers take separately, such as a synth log's sensor
+    /// streams and its much larger ground truth, in chunks of their own: a reader of one
+    /// group then skips the other's chunks unread (see `LogReader::messages_of`).
+    pub fn end_chunk(&mut self) -> Result<(), LogError> {
+        self.writer.flush().map_err(|e| mcap_err(&self.path, e))
+    }
+
     /// Finishes the summary and index, flushes, and moves the file to its final name.
     pub fn finish(mut self) -> Result<PathBuf, LogError> {
         self.writer.finish().map_err(|e| mcap_err(&self.path, e))?;
