@@ -76,8 +76,18 @@ fn interrupt_mid_run(log: &Path, dir: &Path, signal: &str) {
         .stderr(Stdio::piped())
         .spawn()
         .expect("start rigidflow");
-    // Let it get going (the RTN model loads first), then interrupt.
-    std::thread::sleep(Duration::from_secs(4));
+    // Interrupt once pairs are being written: the partial output holds its first
+    // chunk (4 MiB, two 320×240 pairs) of the 119.
+    let partial = dir.join(format!("out-{signal}.mcap.partial"));
+    let waiting = Instant::now();
+    while std::fs::metadata(&partial).map_or(0, |m| m.len()) < 4 << 20 {
+        assert!(
+            waiting.elapsed() < Duration::from_secs(120),
+            "no pair written after {:?}",
+            waiting.elapsed()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let kill = Command::new("kill")
         .args([&format!("-{signal}"), &child.id().to_string()])
         .status()
