@@ -65,6 +65,10 @@ pub const MAX_NODES: usize = 16;
 pub const LIVENESS_PERIOD: Duration = Duration::from_millis(100);
 /// A publisher waiting for room retries without sleeping for this long.
 const SPIN: Duration = Duration::from_micros(50);
+/// A waiting subscriber polls for this long before it blocks on the topic's event: a
+/// sample sent within it is taken without waking a blocked thread (12-22 µs on a KVM
+/// guest), which is how a pipeline in steady state waits for its next input.
+const SPIN_BEFORE_BLOCK: Duration = Duration::from_micros(40);
 /// Longest sleep of a waiting publisher.
 const MAX_SLEEP: Duration = Duration::from_millis(1);
 /// Sleep of a publisher that has waited `elapsed` for room: an eighth of the wait so far
@@ -666,6 +670,10 @@ impl<M: Wire> ShmSubscriber<M> {
             }
             if waited >= timeout {
                 return Ok(Next::Timeout);
+            }
+            if waited < SPIN_BEFORE_BLOCK {
+                std::hint::spin_loop();
+                continue;
             }
             // A notification that came after the `try_receive` above is still pending,
             // so this returns at once; one for a sample already taken wakes it once for
