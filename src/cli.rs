@@ -493,6 +493,10 @@ pub struct LiveArgs {
     /// Also record the results into this MCAP.
     #[arg(short, long, value_name = "OUT.mcap")]
     pub output: Option<PathBuf>,
+    /// Chunk compression of --output: lz4 by default, as for `process` (the writer runs
+    /// beside the stages, so its CPU time is taken from them).
+    #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
+    pub compression: OutputCompression,
     /// Stage settings (the transport is always iceoryx2 with --listen).
     #[command(flatten)]
     pub pipeline: PipelineArgs,

@@ -132,10 +132,13 @@ fn live_replay_records_what_it_reports() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("in.mcap");
     synth_ok(&log, ("high", "41", "8"), ("160", "120"), &[]);
-    for attempt in 0..2 {
+    // The second run also writes its output uncompressed (--compression).
+    for (attempt, compression) in [(0, "lz4"), (1, "none")] {
         let out = dir.path().join(format!("live{attempt}.mcap"));
         let run = rigidflow(&[
             "live",
+            "--compression",
+            compression,
             "--from",
             log.to_str().unwrap(),
             "--realtime",
@@ -147,6 +150,18 @@ fn live_replay_records_what_it_reports() {
             out.to_str().unwrap(),
         ]);
         assert_eq!(run.code, 0, "{}", run.stderr);
+        let chunks = rigidflow::log::LogReader::open(&out)
+            .unwrap()
+            .summary()
+            .unwrap()
+            .chunk_indexes
+            .clone();
+        let want = if compression == "none" {
+            ""
+        } else {
+            compression
+        };
+        assert!(!chunks.is_empty() && chunks.iter().all(|c| c.compression == want));
         let line = run
             .stdout
             .lines()

@@ -20,7 +20,7 @@ use super::Outcome;
 use crate::cli::{LiveArgs, TransportArg};
 use crate::frame::RgbdFrame;
 use crate::log::rgbd::{scan, RgbdReader};
-use crate::log::{LogError, LogReader, LogWriter, OutputCompression};
+use crate::log::{LogError, LogReader, LogWriter};
 use crate::pipeline::graph::{self, FrameOutlet, GraphConfig};
 use crate::pipeline::transport::{Received, Transport};
 use crate::pipeline::wire::PairMsg;
@@ -80,7 +80,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     let mut writer = args
         .output
         .as_deref()
-        .map(|o| LogWriter::create(o, OutputCompression::Zstd))
+        .map(|o| LogWriter::create(o, args.compression))
         .transpose()?;
 
     // When each frame became available, by stamp: the start of its pair's latency.
