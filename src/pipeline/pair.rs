@@ -252,6 +252,19 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             verify.moving_above_px,
             result.as_ref().ok().map(|r| &r.occlusion),
         ),
+        // The mask was dropped (it left too few static points) and the pose came from
+        // every pixel: the output starts all rigid, as that pose assumed, and the check
+        // against the final motion marks what moves, instead of a mask the pose refuted.
+        (Some(_), _, Some(verify)) if rigidity_dropped.is_some() && result.is_ok() => {
+            verify_rigidity(
+                &Mask::filled(f0.color.width, f0.color.height, 255),
+                inputs.forward_flow,
+                &motion.ego_motion_flow,
+                verify.output_rigid_below_px,
+                verify.moving_above_px,
+                result.as_ref().ok().map(|r| &r.occlusion),
+            )
+        }
         (Some(mask0), _, _) => mask0.clone(),
         (None, _, _) => Mask::filled(f0.color.width, f0.color.height, 255),
     };
@@ -338,6 +351,66 @@ pub fn rigid_ratio(rigidity: &Mask) -> f64 {
 mod tests {
     use super::*;
     use crate::frame::Plane;
+
+    /// A mask that calls every pixel moving is dropped (too few static points) and the
+    /// pose comes from all pixels; the output rigidity is then the check of an all-rigid
+    /// start against that pose, not the refuted mask: on a synth pair with exact flow it
+    /// matches the ground truth on most pixels (the dropped mask would score 0 on the
+    /// static ones).
+    #[test]
+    fn a_dropped_mask_gives_way_to_the_check_against_the_final_motion() {
+        use crate::synth::{SynthConfig, SynthPreset, SynthSequence};
+        let cfg = SynthConfig::new(SynthPreset::Mid, 3, 2).with_size(96, 72);
+        let steps: Vec<_> = SynthSequence::new(&cfg).unwrap().iter().collect();
+        let gt = steps[0].pair.as_ref().unwrap();
+        let frame = |f: &crate::synth::SynthFrame| RgbdFrame {
+            stamp_ns: f.stamp_ns,
+            seq: f.index as u64,
+            color: f.color.clone(),
+            depth_m: f.depth_m.clone(),
+            intrinsics: f.intrinsics,
+        };
+        let (f0, f1) = (frame(&steps[0].frame), frame(&steps[1].frame));
+        let all_moving = Mask::filled(96, 72, 0);
+        let inputs = PairInputs {
+            frame0: &f0,
+            frame1: &f1,
+            forward_flow: &gt.optical_flow,
+            backward_flow: &gt.optical_flow_backward,
+            rigidity0: Some(&all_moving),
+            rigidity1: Some(&all_moving),
+            init: Se3::identity(),
+        };
+        let pose = PoseConfig {
+            verify: Some(VerifyConfig::default()),
+            direct: None,
+            ..PoseConfig::default()
+        };
+        let result = estimate_pair(&pose, &inputs).unwrap();
+        assert!(
+            result
+                .failure
+                .as_deref()
+                .is_some_and(|f| f.contains("refined without it")),
+            "{:?}",
+            result.failure
+        );
+        let truth = &steps[0].frame.rigidity;
+        let (mut static_px, mut static_kept, mut agree) = (0usize, 0usize, 0usize);
+        for (&out, &want) in result.rigidity.data.iter().zip(&truth.data) {
+            let (out, want) = (refine::is_rigid(out), refine::is_rigid(want));
+            static_px += want as usize;
+            static_kept += (want && out) as usize;
+            agree += (out == want) as usize;
+        }
+        let n = truth.data.len() as f64;
+        assert!(static_px as f64 > 0.5 * n, "a mostly static scene");
+        assert!(
+            static_kept as f64 > 0.95 * static_px as f64,
+            "{static_kept} of {static_px} static pixels rigid"
+        );
+        assert!(agree as f64 > 0.85 * n, "agreement {}", agree as f64 / n);
+    }
 
     /// The check marks agreeing pixels rigid, strongly disagreeing ones moving, leaves the
     /// band between (and unknown flow) as the network said.
