@@ -132,13 +132,16 @@ fn live_replay_records_what_it_reports() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("in.mcap");
     synth_ok(&log, ("high", "41", "8"), ("160", "120"), &[]);
-    // The second run also writes its output uncompressed (--compression).
-    for (attempt, compression) in [(0, "lz4"), (1, "none")] {
+    // The second run also writes its output uncompressed (--compression) and lets one
+    // pair at a time into the graph (--pairs-in-flight).
+    for (attempt, compression, in_flight) in [(0, "lz4", "2"), (1, "none", "1")] {
         let out = dir.path().join(format!("live{attempt}.mcap"));
         let run = rigidflow(&[
             "live",
             "--compression",
             compression,
+            "--pairs-in-flight",
+            in_flight,
             "--from",
             log.to_str().unwrap(),
             "--realtime",

@@ -103,7 +103,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
             let busy = in_flight.lock().map(|mut f| {
                 // A pair that has not come back within the timeout was lost on the way.
                 f.retain(|_, t: &mut Instant| now.duration_since(*t) < LOST_AFTER);
-                f.len() >= MAX_PAIRS_IN_FLIGHT
+                f.len() >= usize::from(args.pairs_in_flight)
             });
             admission.offer(outlet, frame, busy.unwrap_or(false), |stamp| {
                 if let Ok(mut f) = in_flight.lock() {
@@ -230,15 +230,11 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Complete)
 }
 
-/// Pairs in the graph at once: the flow and rigidity stages of one pair overlap the pose
-/// stage of the one before.
-const MAX_PAIRS_IN_FLIGHT: usize = 2;
-
 /// An admitted pair that has not come out after this long counts as lost.
 const LOST_AFTER: Duration = Duration::from_secs(2);
 
 /// Admission control at the source: a frame enters the graph only while fewer than
-/// [`MAX_PAIRS_IN_FLIGHT`] pairs are in it, so every stage works on the same pairs and
+/// `--pairs-in-flight` pairs are in it, so every stage works on the same pairs and
 /// latency stays bounded; a frame that arrives while the graph is busy waits as the
 /// start of the next pair and is dropped (counted) when a newer one replaces it.
 #[derive(Default)]
