@@ -7,7 +7,6 @@ mod support;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use rigidflow::camera::Se3;
-use rigidflow::frame::RgbdFrame;
 use rigidflow::motion::compose;
 use rigidflow::pipeline::pair::{estimate_pair, PairInputs, PoseConfig, VerifyConfig};
 use rigidflow::refine::direct::{align, DirectConfig, DirectInput};
@@ -50,14 +49,7 @@ fn bench(c: &mut Criterion) {
     // The whole pose stage of `process` (issue 7's "time per stage"): refinement, the
     // geometric rigidity check with its second refinement, the dense alignment and the
     // motion fields.
-    let rgbd = |f: &rigidflow::synth::SynthFrame| RgbdFrame {
-        stamp_ns: f.stamp_ns,
-        seq: f.index as u64,
-        color: f.color.clone(),
-        depth_m: f.depth_m.clone(),
-        intrinsics: f.intrinsics,
-    };
-    let (r0, r1) = (rgbd(f0), rgbd(f1));
+    let (r0, r1) = (f0.to_rgbd(), f1.to_rgbd());
     let pair = PairInputs {
         frame0: &r0,
         frame1: &r1,

@@ -125,13 +125,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
             )?;
             if let Some(rec) = recorder.as_mut() {
                 let f = &step.frame;
-                let frame = crate::frame::RgbdFrame {
-                    stamp_ns: f.stamp_ns,
-                    seq: f.index as u64,
-                    color: f.color.clone(),
-                    depth_m: f.depth_m.clone(),
-                    intrinsics: f.intrinsics,
-                };
+                let frame = f.to_rgbd();
                 let gt = crate::viz::GroundTruthView {
                     world_from_camera: &f.world_from_camera,
                     rigidity: &f.rigidity,

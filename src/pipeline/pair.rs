@@ -363,14 +363,7 @@ mod tests {
         let cfg = SynthConfig::new(SynthPreset::Mid, 3, 2).with_size(96, 72);
         let steps: Vec<_> = SynthSequence::new(&cfg).unwrap().iter().collect();
         let gt = steps[0].pair.as_ref().unwrap();
-        let frame = |f: &crate::synth::SynthFrame| RgbdFrame {
-            stamp_ns: f.stamp_ns,
-            seq: f.index as u64,
-            color: f.color.clone(),
-            depth_m: f.depth_m.clone(),
-            intrinsics: f.intrinsics,
-        };
-        let (f0, f1) = (frame(&steps[0].frame), frame(&steps[1].frame));
+        let (f0, f1) = (steps[0].frame.to_rgbd(), steps[1].frame.to_rgbd());
         let all_moving = Mask::filled(96, 72, 0);
         let inputs = PairInputs {
             frame0: &f0,

@@ -68,6 +68,20 @@ pub struct SynthFrame {
     pub intrinsics: Intrinsics,
 }
 
+impl SynthFrame {
+    /// The frame as the decode stage delivers it (what `process` reads back from the
+    /// log): colour, sensor depth, intrinsics, stamp and index.
+    pub fn to_rgbd(&self) -> crate::frame::RgbdFrame {
+        crate::frame::RgbdFrame {
+            stamp_ns: self.stamp_ns,
+            seq: self.index as u64,
+            color: self.color.clone(),
+            depth_m: self.depth_m.clone(),
+            intrinsics: self.intrinsics,
+        }
+    }
+}
+
 /// Ground truth of the pair (t, t+1).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SynthPairGt {
