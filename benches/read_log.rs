@@ -28,6 +28,7 @@ fn peak_rss_mb() -> f64 {
 }
 
 fn main() {
+    rigidflow::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let arg = |name: &str| {
         args.iter()

@@ -16,6 +16,7 @@ use rigidflow::refine::{refine_camera_motion, RefineConfig, RefineInput};
 use rigidflow::synth::{SynthConfig, SynthPreset, SynthSequence};
 
 fn bench(c: &mut Criterion) {
+    rigidflow::allocator::keep_freed_memory();
     let cfg = SynthConfig::new(SynthPreset::Low, 4, 2).with_size(640, 480);
     let seq = SynthSequence::new(&cfg).expect("scene");
     let v0 = seq.render(0).expect("frame 0");

@@ -68,6 +68,7 @@ fn bench(c: &mut Criterion, model: &RtnModel) {
 }
 
 fn main() {
+    rigidflow::allocator::keep_freed_memory();
     // Before any pool exists: candle's CPU pool and rayon's read these.
     std::env::set_var("RAYON_NUM_THREADS", THREADS);
     std::env::set_var("CANDLE_NUM_THREADS", THREADS);

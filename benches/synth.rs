@@ -12,6 +12,7 @@ use std::time::Instant;
 use rigidflow::synth::{non_rigid_ratio, SynthConfig, SynthPreset, SynthSequence};
 
 fn main() {
+    rigidflow::allocator::keep_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let arg = |name: &str, default: usize| {
         args.iter()

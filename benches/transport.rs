@@ -216,6 +216,7 @@ fn percentiles(case: Case, w: usize, h: usize) {
 }
 
 fn bench(c: &mut Criterion) {
+    rigidflow::allocator::keep_freed_memory();
     let cases = [
         Case::ShmInPlaceSteady,
         Case::ShmInPlace,

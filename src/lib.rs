@@ -2,6 +2,7 @@
 //! and 3D scene flow from RGB-D logs, after Lv et al., "Learning Rigidity in Dynamic
 //! Scenes with a Moving Camera for 3D Motion Field Estimation" (ECCV 2018).
 
+pub mod allocator;
 pub mod camera;
 pub mod cli;
 pub mod commands;
