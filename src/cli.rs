@@ -497,11 +497,12 @@ pub struct LiveArgs {
     /// beside the stages, so its CPU time is taken from them).
     #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
     pub compression: OutputCompression,
-    /// Pairs in the graph at once. 2: the flow and rigidity of one pair overlap the pose
-    /// stage of the one before (more pairs done); 1: each pair has the cores to itself
-    /// (lower latency). At 640×480 and 30 fps with -o on 2 cores: 2 gives p50 ~120 ms
-    /// and 41-46 of 90 pairs, 1 gives ~70 ms and 33-36.
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u8).range(1..=2))]
+    /// Pairs in the graph at once. 1: each pair has the cores to itself (the lowest
+    /// latency); 2: the flow and rigidity of one pair overlap the pose stage of the one
+    /// before (more pairs done, each later). At 30 fps with -o on 2 cores, 640×480: 1
+    /// gives p50 67-81 ms and 32-36 of 90 pairs, 2 gives 120-131 ms and 41-46; 320×240:
+    /// 27-28 ms and 71-74 pairs, against 37-56 ms and 79-87.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub pairs_in_flight: u8,
     /// Stage settings (the transport is always iceoryx2 with --listen).
     #[command(flatten)]
