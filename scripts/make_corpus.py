@@ -232,6 +232,9 @@ ANY = {"min": 0}
 JUDGED = {
     "trunc_at_1_of_3": {"pairs": 0}, "trunc_at_1_of_2": {"pairs": 1}, "trunc_at_2_of_3": {"pairs": 1},
     "trunc_inside_chunk_records": {"pairs": 3},
+    # The hidden depth message shifts the ones after it: each frame from there on is
+    # reported (not the message the scan found there, or never met) and skipped.
+    "index_lies_about_topics": {"exit": 3, "pairs": 0},
     # A damaged chunk is reported and skipped; the chunk index leads on to the rest.
     "flip_in_image_pixels": {"stderr": ["{file}", "data loss"]},
     "flip_inner_opcode": {"exit": 0, "stderr": [], "pairs": 2},
@@ -508,6 +511,19 @@ def main():
     b = replace_all(b, b"\x04\x00\x00\x00zstd", b"\x04\x00\x00\x00brot")
     fix_crcs(b)
     case("compression_unknown_zstd_renamed", b, "SEE", ["{file}", "brot"], "SEE", "the chunk in compression `brot`")
+    # A chunk index whose message-index map names another topic than the chunk holds:
+    # the RGB-D pass trusts the map to skip chunks, so it misses that depth message and
+    # must notice that the next one is not the message the scan found at that place.
+    b = bytearray(base)
+    ids = {t: c for c, t in channel_topics(b).items()}
+    only_depth = [off for off, op, _ in top_records(b) if op == OP_CHUNK_INDEX
+                  and u32(b, off + 9 + 32) == 10
+                  and struct.unpack_from("<H", b, off + 9 + 36)[0] == ids[DEPTH]]
+    assert len(only_depth) >= 2, "chunks holding only a depth message"
+    struct.pack_into("<H", b, only_depth[1] + 9 + 36, ids[INFO])  # the second frame's
+    fix_crcs(b)
+    case("index_lies_about_topics", b, "SEE", ["{file}", "message index is inconsistent"], "SEE",
+         "a chunk index says its chunk holds camera info, not the depth message it holds")
     msgs = load(synth)
     for m in msgs:
         if m.schema_name == "sensor_msgs/msg/Image":

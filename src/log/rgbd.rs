@@ -721,20 +721,39 @@ impl<'a> RgbdReader<'a> {
         let p = &s.pairs[pair_index];
         let cerr = |d: String| msg_err(&self.path, &s.color_topic, p.color_index, d);
         let derr = |d: String| msg_err(&self.path, &s.depth_topic, p.depth_index, d);
+        // The message found at a place on its topic must be the one the scan found there
+        // (same header stamp): a message index that lies about a chunk's topics, which
+        // this pass trusts to skip chunks, would otherwise pair the wrong frames.
+        let same_place = |stamp: ros::Time, want_ns: u64, err: &dyn Fn(String) -> LogError| {
+            if stamp.to_ns() == Some(want_ns) {
+                Ok(())
+            } else {
+                let found = stamp
+                    .to_ns()
+                    .map_or_else(|| "malformed".to_string(), |ns| format!("{ns} ns"));
+                Err(err(format!(
+                    "is not the message the scan found at this place (stamp {found}, expected {want_ns} ns); the file's message index is inconsistent"
+                )))
+            }
+        };
         let color: ColorImage = if s.color_schema == schema::COMPRESSED_IMAGE {
             let m: ros::CompressedImage =
                 decode_cdr(color_body).map_err(|e| cerr(e.to_string()))?;
+            same_place(m.header.stamp, p.color_stamp_ns, &cerr)?;
             img::decode_compressed_color(&m).map_err(|e| cerr(e.to_string()))?
         } else {
             let m: ros::Image = decode_cdr(color_body).map_err(|e| cerr(e.to_string()))?;
+            same_place(m.header.stamp, p.color_stamp_ns, &cerr)?;
             img::decode_color(&m).map_err(|e| cerr(e.to_string()))?
         };
         let depth_m: DepthImage = if s.depth_schema == schema::COMPRESSED_IMAGE {
             let m: ros::CompressedImage =
                 decode_cdr(depth_body).map_err(|e| derr(e.to_string()))?;
+            same_place(m.header.stamp, p.depth_stamp_ns, &derr)?;
             img::decode_compressed_depth(&m).map_err(|e| derr(e.to_string()))?
         } else {
             let m: ros::Image = decode_cdr(depth_body).map_err(|e| derr(e.to_string()))?;
+            same_place(m.header.stamp, p.depth_stamp_ns, &derr)?;
             img::decode_depth(&m).map_err(|e| derr(e.to_string()))?
         };
         if (color.width, color.height) != (depth_m.width, depth_m.height) {
@@ -793,8 +812,23 @@ impl Iterator for RgbdReader<'_> {
                 self.next_pair += 1;
                 return Some(frame);
             }
-            if self.finished_reading || self.next_pair >= self.streams.pairs.len() {
+            if self.next_pair >= self.streams.pairs.len() {
                 return None;
+            }
+            if self.finished_reading {
+                // The scan found this pair's messages but this pass never met them: an
+                // index that hid their chunk. Each such pair is an error, not a silence.
+                let p = &self.streams.pairs[self.next_pair];
+                self.next_pair += 1;
+                return Some(Err(msg_err(
+                    &self.path,
+                    &self.streams.color_topic,
+                    p.color_index,
+                    format!(
+                        "was found by the scan but not by the decoding pass (nor depth message {}); the file's message index is inconsistent",
+                        p.depth_index
+                    ),
+                )));
             }
             match self.messages.next() {
                 None => {
