@@ -500,8 +500,8 @@ pub struct LiveArgs {
     /// Pairs in the graph at once. 1: each pair has the cores to itself (the lowest
     /// latency); 2: the flow and rigidity of one pair overlap the pose stage of the one
     /// before (more pairs done, each later). At 30 fps with -o on 2 cores, 640×480: 1
-    /// gives p50 67-81 ms and 32-36 of 90 pairs, 2 gives 120-131 ms and 41-46; 320×240:
-    /// 27-28 ms and 71-74 pairs, against 37-56 ms and 79-87.
+    /// gives p50 60-81 ms and 32-41 of 90 pairs, 2 gives 120-131 ms and 41-46; 320×240:
+    /// 27-30 ms and 65-74 pairs, against 28-56 ms and 79-90.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub pairs_in_flight: u8,
     /// Stage settings (the transport is always iceoryx2 with --listen).
