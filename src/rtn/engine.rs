@@ -283,29 +283,68 @@ struct Window {
     out_w: usize,
 }
 
+impl Window {
+    /// The output columns `lo..hi` whose input column `ox·stride + kx − pad_left` lies
+    /// inside `0..width` (the others read padding).
+    fn valid_columns(&self, kx: usize, width: usize) -> (usize, usize) {
+        let s = self.stride;
+        let lo = self.pad_left.saturating_sub(kx).div_ceil(s);
+        // ox·s + kx − pad_left < width  ⇔  ox < (width + pad_left − kx) / s, rounded up.
+        let hi = (width + self.pad_left)
+            .saturating_sub(kx)
+            .div_ceil(s)
+            .min(self.out_w);
+        (lo.min(hi), hi)
+    }
+}
+
 /// `weight · im2col(x) + bias` as `[out][out_h·out_w]` (ReLU applied when `relu`).
 fn convolve(x: &Map, weight: &[f32], bias: &[f32], win: &Window, relu: bool) -> Vec<f32> {
     let (c, h, w) = (x.channels, x.height, x.width);
     let k = c * win.kh * win.kw;
     let n = win.out_h * win.out_w;
     let m = bias.len();
+    // im2col: row (ci, ky, kx) holds, for every output pixel, the input value its window
+    // reads there (0 in the padding). Each output row's valid columns `lo..hi` are found
+    // once, then filled by a slice copy (stride 1) or a strided gather without per-element
+    // bounds tests; this loop was a third of the network's time with a test per element.
     let mut cols = vec![0f32; k * n];
     for ci in 0..c {
         let ch = &x.data[ci * h * w..(ci + 1) * h * w];
         for ky in 0..win.kh {
             for kx in 0..win.kw {
                 let row = &mut cols[((ci * win.kh + ky) * win.kw + kx) * n..][..n];
+                let (lo, hi) = win.valid_columns(kx, w);
+                if lo >= hi {
+                    continue;
+                }
+                // The input column of output column `lo`, and the input span read.
+                let start = lo * win.stride + kx - win.pad_left;
+                let span = (hi - lo - 1) * win.stride + 1;
                 for oy in 0..win.out_h {
-                    let iy = (oy * win.stride + ky) as isize - win.pad_top as isize;
-                    if iy < 0 || iy as usize >= h {
+                    let Some(iy) = (oy * win.stride + ky)
+                        .checked_sub(win.pad_top)
+                        .filter(|&iy| iy < h)
+                    else {
                         continue;
-                    }
-                    let src = &ch[iy as usize * w..(iy as usize + 1) * w];
-                    let dst = &mut row[oy * win.out_w..(oy + 1) * win.out_w];
-                    for (ox, d) in dst.iter_mut().enumerate() {
-                        let ix = (ox * win.stride + kx) as isize - win.pad_left as isize;
-                        if ix >= 0 && (ix as usize) < w {
-                            *d = src[ix as usize];
+                    };
+                    let src = &ch[iy * w + start..][..span];
+                    let dst = &mut row[oy * win.out_w + lo..oy * win.out_w + hi];
+                    match win.stride {
+                        1 => dst.copy_from_slice(src),
+                        // The encoder's stride: a constant step the compiler vectorises.
+                        2 => {
+                            if let Some((last, body)) = dst.split_last_mut() {
+                                for (d, two) in body.iter_mut().zip(src.chunks_exact(2)) {
+                                    *d = two[0];
+                                }
+                                *last = src[span - 1];
+                            }
+                        }
+                        step => {
+                            for (d, s) in dst.iter_mut().zip(src.chunks(step)) {
+                                *d = s[0];
+                            }
                         }
                     }
                 }
@@ -423,6 +462,41 @@ mod tests {
     use candle_core::Device;
     use rand::RngExt;
     use rand_chacha::rand_core::SeedableRng;
+
+    #[test]
+    fn valid_columns_are_the_columns_that_read_inside_the_row() {
+        // Proves the im2col's column range against the definition, for the strides,
+        // paddings and kernel offsets the network uses and some it does not.
+        for stride in 1..=3usize {
+            for pad_left in 0..=3usize {
+                for width in 1..=9 {
+                    for kx in 0..7 {
+                        let out_w: usize = (width + 2 * pad_left) / stride + 1;
+                        let win = Window {
+                            kh: 1,
+                            kw: 7,
+                            stride,
+                            pad_top: 0,
+                            pad_left,
+                            out_h: 1,
+                            out_w,
+                        };
+                        let inside = |ox: usize| {
+                            let ix = (ox * stride + kx) as isize - pad_left as isize;
+                            ix >= 0 && (ix as usize) < width
+                        };
+                        let want: Vec<usize> = (0..out_w).filter(|&ox| inside(ox)).collect();
+                        let (lo, hi) = win.valid_columns(kx, width);
+                        assert_eq!(
+                            (lo..hi).collect::<Vec<_>>(),
+                            want,
+                            "{stride} {pad_left} {width} {kx}"
+                        );
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn engine_matches_the_candle_forward_pass() {
