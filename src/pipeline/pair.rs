@@ -242,31 +242,27 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         cam1_from_cam0 = outcome.cam1_from_cam0;
     }
     let motion = compose(inputs, &cam1_from_cam0)?;
-    let rigidity = match (inputs.rigidity0, checked.is_some(), cfg.verify) {
-        // The output mask: the check once more, stricter, against the final motion.
-        (Some(mask0), true, Some(verify)) => verify_rigidity(
-            mask0,
+    let all_rigid = || Mask::filled(f0.color.width, f0.color.height, 255);
+    // The output mask: the check once more, stricter, against the final motion, from the
+    // mask the checked refinement used; or, where the mask was dropped (it left too few
+    // static points) and the pose came from every pixel, from all rigid, as that pose
+    // assumed, instead of the mask the pose refuted.
+    let check_from = match (inputs.rigidity0, &checked, rigidity_dropped, &result) {
+        (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(mask0)),
+        (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid())),
+        _ => None,
+    };
+    let rigidity = match (check_from, cfg.verify, inputs.rigidity0) {
+        (Some(start), Some(verify), _) => verify_rigidity(
+            &start,
             inputs.forward_flow,
             &motion.ego_motion_flow,
             verify.output_rigid_below_px,
             verify.moving_above_px,
             result.as_ref().ok().map(|r| &r.occlusion),
         ),
-        // The mask was dropped (it left too few static points) and the pose came from
-        // every pixel: the output starts all rigid, as that pose assumed, and the check
-        // against the final motion marks what moves, instead of a mask the pose refuted.
-        (Some(_), _, Some(verify)) if rigidity_dropped.is_some() && result.is_ok() => {
-            verify_rigidity(
-                &Mask::filled(f0.color.width, f0.color.height, 255),
-                inputs.forward_flow,
-                &motion.ego_motion_flow,
-                verify.output_rigid_below_px,
-                verify.moving_above_px,
-                result.as_ref().ok().map(|r| &r.occlusion),
-            )
-        }
-        (Some(mask0), _, _) => mask0.clone(),
-        (None, _, _) => Mask::filled(f0.color.width, f0.color.height, 255),
+        (_, _, Some(mask0)) => mask0.clone(),
+        (_, _, None) => all_rigid(),
     };
     Ok(PairResult {
         cam1_from_cam0,
