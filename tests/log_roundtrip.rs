@@ -9,7 +9,7 @@ use std::path::Path;
 use rigidflow::camera::Intrinsics;
 use rigidflow::frame::Plane;
 use rigidflow::log::reader::ReadMode;
-use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::rgbd::{scan, scan_input, RgbdReader};
 use rigidflow::log::ros::{Header, Image, Time};
 use rigidflow::log::{schema, LogReader, LogWriter, OutputCompression, RgbdOptions};
 
@@ -368,4 +368,78 @@ fn reading_the_rgbd_stream_skips_the_ground_truth_chunks_unread() {
         .collect();
     assert_eq!(intact.len(), 4);
     assert!(intact == from_bad);
+}
+
+/// The scan before a run counts the ground truth from the message index instead of
+/// decompressing it: with every ground-truth-only chunk damaged, `scan_input` sees no
+/// damage, finds every topic with the counts and log-time ranges of a full scan of the
+/// intact log, and pairs the same frames. A chunk whose message index disagrees with its
+/// chunk index (one record's channel changed) is read whole instead, so its damage is
+/// reported: the index is trusted only where it is consistent.
+#[test]
+fn the_input_scan_counts_the_ground_truth_from_the_message_index() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("high.mcap");
+    synth_ok(&log, ("high", "3", "4"), ("64", "48"), &[]);
+    let reader = LogReader::open(&log).unwrap();
+    let summary = reader.summary().unwrap();
+    let gt_channel = |id: &u16| summary.channels[id].topic.starts_with("/gt/");
+    let mut bytes = std::fs::read(&log).unwrap();
+    let mut gt_chunks = Vec::new();
+    for chunk in &summary.chunk_indexes {
+        if chunk.message_index_offsets.keys().all(gt_channel) {
+            let at = (chunk.chunk_start_offset + chunk.chunk_length / 2) as usize;
+            bytes[at] ^= 0x5a;
+            gt_chunks.push(chunk.clone());
+        }
+    }
+    assert!(
+        gt_chunks.len() >= 3,
+        "{} ground-truth chunks",
+        gt_chunks.len()
+    );
+    let bad = dir.path().join("bad_gt.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+
+    let options = RgbdOptions::default();
+    let full = scan(&reader, |_| {}).unwrap();
+    let bad_reader = LogReader::open(&bad).unwrap();
+    let counted = scan_input(&bad_reader, &options, |_| {}).unwrap();
+    assert!(counted.damage.is_none(), "{:?}", counted.damage);
+    assert_eq!(counted.messages_read, full.messages_read);
+    // Per topic: name, count, log-time range.
+    let shape = |s: &rigidflow::log::rgbd::LogScan| {
+        s.topics
+            .iter()
+            .map(|t| (t.topic.clone(), t.message_count, t.log_time_range_ns))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(shape(&counted), shape(&full));
+    assert!(full.topics.iter().any(|t| t.topic == "/gt/rigidity"));
+    let want = full.rgbd_streams(&log, &options).unwrap();
+    let got = counted.rgbd_streams(&bad, &options).unwrap();
+    assert_eq!(want.pairs, got.pairs);
+
+    // One ground-truth chunk's first message index record now names another channel.
+    let chunk = &gt_chunks[1];
+    let (&id, &at) = chunk.message_index_offsets.iter().next().unwrap();
+    let other = *chunk
+        .message_index_offsets
+        .keys()
+        .find(|&&c| c != id)
+        .expect("a ground-truth chunk with two topics");
+    let at = at as usize + 9;
+    assert_eq!(u16::from_le_bytes([bytes[at], bytes[at + 1]]), id);
+    bytes[at..at + 2].copy_from_slice(&other.to_le_bytes());
+    let inconsistent = dir.path().join("inconsistent.mcap");
+    std::fs::write(&inconsistent, &bytes).unwrap();
+    let s = scan_input(&LogReader::open(&inconsistent).unwrap(), &options, |_| {}).unwrap();
+    let damage = s
+        .damage
+        .expect("the chunk read whole is damaged")
+        .to_string();
+    assert!(
+        damage.contains(&format!("chunk at byte {}", chunk.chunk_start_offset)),
+        "{damage}"
+    );
 }

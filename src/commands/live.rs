@@ -19,7 +19,7 @@ use super::process::edge;
 use super::Outcome;
 use crate::cli::{LiveArgs, TransportArg};
 use crate::frame::RgbdFrame;
-use crate::log::rgbd::{scan, RgbdReader};
+use crate::log::rgbd::{scan_input, RgbdReader};
 use crate::log::{LogError, LogReader, LogWriter};
 use crate::pipeline::graph::{self, FrameOutlet, GraphConfig};
 use crate::pipeline::transport::{Received, Transport};
@@ -52,11 +52,13 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     };
     let realtime = args.realtime || args.from.is_none();
     let reader = from.as_deref().map(LogReader::open).transpose()?;
-    let scanned = reader.as_ref().map(|r| scan(r, |_| {})).transpose()?;
+    let options = args.stream.options(args.intrinsics.get());
+    let scanned = reader
+        .as_ref()
+        .map(|r| scan_input(r, &options, |_| {}))
+        .transpose()?;
     let streams = match (&scanned, &from) {
-        (Some(log), Some(path)) => {
-            Some(log.rgbd_streams(path, &args.stream.options(args.intrinsics.get()))?)
-        }
+        (Some(log), Some(path)) => Some(log.rgbd_streams(path, &options)?),
         _ => None,
     };
     let (stages, sources) = match (&reader, &scanned, &from) {

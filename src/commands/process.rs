@@ -16,7 +16,7 @@ use super::Outcome;
 use crate::cli::{FlowArg, PipelineArgs, ProcessArgs, RigidityArg, TransportArg};
 use crate::flow::PairFlow;
 use crate::log::aux::{AuxReader, GroundTruthFlow};
-use crate::log::rgbd::{scan, LogScan, RgbdReader};
+use crate::log::rgbd::{scan_input, LogScan, RgbdReader};
 use crate::log::{ros, schema, topics, LogError, LogReader, LogWriter};
 use crate::pipeline::graph::{self, GraphConfig, PipelineError, RunReport, Stages};
 use crate::pipeline::pair::{rigid_ratio, PoseConfig, VerifyConfig};
@@ -48,7 +48,8 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     set_threads(args.pipeline.threads)?;
     let reader = LogReader::open(&input)?;
     let bar = super::progress_bar(reader.message_count_hint().unwrap_or(0), "scanning");
-    let log = scan(&reader, |n| bar.set_position(n))?;
+    let options = args.stream.options(args.intrinsics.get());
+    let log = scan_input(&reader, &options, |n| bar.set_position(n))?;
     bar.finish_and_clear();
     if log.messages_read == 0 {
         if let Some(e) = log.damage {
@@ -56,7 +57,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         }
     }
     let streams = log
-        .rgbd_streams(&input, &args.stream.options(args.intrinsics.get()))
+        .rgbd_streams(&input, &options)
         .map_err(|e| match &log.damage {
             // Stream discovery only saw the part before the damage: say so first.
             Some(damage) => anyhow::anyhow!(

@@ -16,7 +16,7 @@ use crate::camera::Se3;
 use crate::cli::StreamArgs;
 use crate::frame::{FlowField, Mask, Plane, RgbdFrame};
 use crate::log::image::{decode_f32, decode_mono8};
-use crate::log::rgbd::{scan, se3_of, RgbdReader};
+use crate::log::rgbd::{scan_input, se3_of, RgbdReader};
 use crate::log::ros::{self, decode_cdr};
 use crate::log::{schema, topics, LogError, LogReader, MessageIter};
 use crate::motion::MotionFields;
@@ -54,13 +54,14 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<Outcome> {
     let input = match &args.input {
         Some(path) => {
             let reader = LogReader::open(path)?;
-            let log = scan(&reader, |_| {})?;
+            let options = args.stream.options(None);
+            let log = scan_input(&reader, &options, |_| {})?;
             if log.messages_read == 0 {
                 if let Some(e) = log.damage {
                     return Err(e).context("no message of the input log could be read");
                 }
             }
-            let streams = log.rgbd_streams(path, &args.stream.options(None))?;
+            let streams = log.rgbd_streams(path, &options)?;
             Some((reader, streams, log.damage))
         }
         None => None,

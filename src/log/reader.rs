@@ -171,6 +171,31 @@ impl LogReader {
         Ok(iter)
     }
 
+    /// [`Self::messages_read_ahead`] for a pass that needs only the number and log times
+    /// of the `count_only` topics' messages (the scan before a run, for the ground truth
+    /// and other topics it does not decode). Through the index, a chunk whose message
+    /// indexes name only such topics is not decompressed: its messages come from its
+    /// message index records, without data, with sequence 0 and publish time = log time.
+    /// A chunk whose message indexes do not agree with its chunk index is read whole.
+    pub fn messages_counting(&self, count_only: &[&str]) -> Result<MessageIter, LogError> {
+        let mut iter = self.open_messages(true)?;
+        if let Inner::Indexed {
+            channels,
+            count_only: set,
+            ..
+        } = &mut iter.inner
+        {
+            *set = Some(
+                channels
+                    .iter()
+                    .filter(|(_, c)| count_only.contains(&c.topic.as_str()))
+                    .map(|(&id, _)| id)
+                    .collect(),
+            );
+        }
+        Ok(iter)
+    }
+
     fn open_messages(&self, read_ahead: bool) -> Result<MessageIter, LogError> {
         let file = File::open(&self.path).map_err(|cause| LogError::Io {
             path: self.path.clone(),
@@ -191,6 +216,7 @@ impl LogReader {
                     read_ahead,
                     max_record_bytes: self.max_record_bytes,
                     keep: None,
+                    count_only: None,
                 }
             }
             _ => {
@@ -268,6 +294,8 @@ impl<R: Read> Read for CountingReader<R> {
     }
 }
 
+// One per iterator, never in a collection: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
 enum Inner {
     Indexed {
         /// Chunks still to read, the next one last.
@@ -283,6 +311,9 @@ enum Inner {
         max_record_bytes: usize,
         /// Channels whose messages keep their data (see [`LogReader::messages_of`]).
         keep: Option<std::collections::HashSet<u16>>,
+        /// Channels whose messages may be read from the message index alone (see
+        /// [`LogReader::messages_counting`]).
+        count_only: Option<std::collections::HashSet<u16>>,
     },
     Linear(Box<mcap::io::MessageReader<CountingReader<BufReader<File>>>>),
 }
@@ -329,6 +360,7 @@ impl MessageIter {
                 read_ahead,
                 max_record_bytes,
                 keep,
+                count_only,
             } = &mut self.inner
             else {
                 return None;
@@ -345,33 +377,58 @@ impl MessageIter {
                 } else {
                     1
                 };
-                let mut next: Vec<ChunkIndex> = Vec::with_capacity(batch);
-                while next.len() < batch {
+                let (file, channels, max, keep) =
+                    (&*file, &*channels, *max_record_bytes, keep.as_ref());
+                // In reading order: the chunks to decompress (`None`) and those whose
+                // messages the message index gave (bounded, as a log of nothing but such
+                // chunks would otherwise be gathered whole here).
+                let mut next: Vec<(ChunkIndex, Option<ChunkRead>)> = Vec::with_capacity(batch);
+                let mut to_read = 0;
+                while to_read < batch && next.len() < 64 {
                     let Some(index) = chunks.pop() else { break };
-                    if keep.as_ref().is_some_and(|k| holds_none_of(&index, k)) {
+                    if keep.is_some_and(|k| holds_none_of(&index, k)) {
                         // Nothing in it is wanted: it is not even read (its messages would
                         // all come without data).
                         self.bytes_read
                             .fetch_add(index.chunk_length, Ordering::Relaxed);
                         continue;
                     }
-                    next.push(index);
+                    let from_index = count_only
+                        .as_ref()
+                        .filter(|c| holds_only(&index, c))
+                        .and_then(|_| messages_from_index(file, &index, channels, max));
+                    if let Some(messages) = from_index {
+                        let read = Ok((messages, index.chunk_length));
+                        next.push((index, Some(read)));
+                    } else {
+                        next.push((index, None));
+                        to_read += 1;
+                    }
                 }
-                let (file, channels, max, keep) =
-                    (&*file, &*channels, *max_record_bytes, keep.as_ref());
-                let read: Vec<ChunkRead> = if next.len() > 1 {
+                let read_one = |index: &ChunkIndex| read_chunk(file, index, channels, keep, max);
+                let mut read: Vec<ChunkRead> = if to_read > 1 {
                     use rayon::prelude::*;
                     next.par_iter()
-                        .map(|index| read_chunk(file, index, channels, keep, max))
-                        .collect()
+                        .filter(|(_, done)| done.is_none())
+                        .map(|(index, _)| read_one(index))
+                        .collect::<Vec<_>>()
                 } else {
                     // One chunk is read on this thread: the pipeline's reader must not
                     // queue behind the stages' work on the pool.
                     next.iter()
-                        .map(|index| read_chunk(file, index, channels, keep, max))
-                        .collect()
-                };
-                ahead.extend(next.into_iter().zip(read));
+                        .filter(|(_, done)| done.is_none())
+                        .map(|(index, _)| read_one(index))
+                        .collect::<Vec<_>>()
+                }
+                .into_iter()
+                .rev()
+                .collect();
+                for (index, done) in next {
+                    let Some(outcome) = done.or_else(|| read.pop()) else {
+                        break;
+                    };
+                    ahead.push_back((index, outcome));
+                }
             }
             let (index, read) = ahead.pop_front()?;
             match read {
@@ -402,6 +459,72 @@ fn holds_none_of(index: &ChunkIndex, keep: &std::collections::HashSet<u16>) -> b
             .message_index_offsets
             .keys()
             .any(|id| keep.contains(id))
+}
+
+/// Whether the chunk's message index shows only `count_only` channels (and shows some).
+fn holds_only(index: &ChunkIndex, count_only: &std::collections::HashSet<u16>) -> bool {
+    !index.message_index_offsets.is_empty()
+        && index
+            .message_index_offsets
+            .keys()
+            .all(|id| count_only.contains(id))
+}
+
+/// A chunk's messages, in file order and without data, from its message index records;
+/// `None` when they cannot be read or do not agree with the chunk index (each record at
+/// the offset the chunk index gives for its channel, every listed channel there): the
+/// chunk is then read whole, which reports what is wrong with it.
+fn messages_from_index(
+    file: &File,
+    index: &ChunkIndex,
+    channels: &std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
+    max_record_bytes: usize,
+) -> Option<Vec<Message<'static>>> {
+    let start = *index.message_index_offsets.values().min()?;
+    let length = usize::try_from(index.message_index_length)
+        .ok()
+        .filter(|&l| l <= max_record_bytes)?;
+    let mut bytes = vec![0u8; length];
+    file.read_exact_at(&mut bytes, start).ok()?;
+    let mut entries: Vec<(u64, u64, u16)> = Vec::new();
+    let mut found = 0usize;
+    let mut at = 0usize;
+    while at < bytes.len() {
+        let header = bytes.get(at..at + 9)?;
+        let len = usize::try_from(u64::from_le_bytes(header[1..9].try_into().ok()?)).ok()?;
+        let body = bytes.get(at + 9..(at + 9).checked_add(len)?)?;
+        if header[0] == mcap::records::op::MESSAGE_INDEX {
+            let Ok(Record::MessageIndex(mi)) = mcap::parse_record(header[0], body) else {
+                return None;
+            };
+            if index.message_index_offsets.get(&mi.channel_id) != Some(&(start + at as u64)) {
+                return None;
+            }
+            found += 1;
+            entries.extend(
+                mi.records
+                    .iter()
+                    .map(|e| (e.offset, e.log_time, mi.channel_id)),
+            );
+        }
+        at += 9 + len;
+    }
+    if found != index.message_index_offsets.len() {
+        return None;
+    }
+    entries.sort_unstable();
+    entries
+        .into_iter()
+        .map(|(_, log_time, id)| {
+            Some(Message {
+                channel: channels.get(&id).cloned()?,
+                sequence: 0,
+                log_time,
+                publish_time: log_time,
+                data: Cow::Borrowed(&[]),
+            })
+        })
+        .collect()
 }
 
 /// A chunk's messages and the bytes read, or why it could not be read.

@@ -5,9 +5,10 @@
 //! sorted by |Δt|, taken greedily), and each pair is decoded with its camera intrinsics.
 //!
 //! Reading is two streaming passes: [`scan`] reads headers only (counts, stamps,
-//! encodings, camera info); [`RgbdReader`] then decodes just the paired messages.
+//! encodings, camera info; [`scan_input`] counts the topics that cannot be part of the
+//! stream from the message index); [`RgbdReader`] then decodes just the paired messages.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
 use super::image::{self as img, ImageKind};
@@ -174,7 +175,57 @@ pub fn se3_of(t: &ros::Transform) -> Option<Se3> {
 /// The header pass: reads every message once, decoding only headers and camera info.
 /// A message whose header cannot be decoded is an error naming it; damage to the file
 /// ends the pass and is kept in [`LogScan::damage`].
-pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan, LogError> {
+pub fn scan(reader: &LogReader, progress: impl FnMut(u64)) -> Result<LogScan, LogError> {
+    scan_with(reader, None, progress)
+}
+
+/// [`scan`] for a run over the RGB-D stream: only the topics that can be part of it
+/// (images, camera info and `/tf` that are not rigidflow's own ground truth or results,
+/// and whatever `options` names) are decoded; the others are counted, and a chunk that
+/// holds nothing else is counted from its message index without being decompressed (a
+/// synth log's ground truth is most of its bytes). Their image encodings stay unknown and
+/// damage inside those chunks is not seen, which the stream does not need; `inspect`
+/// uses [`scan`].
+pub fn scan_input(
+    reader: &LogReader,
+    options: &RgbdOptions,
+    progress: impl FnMut(u64),
+) -> Result<LogScan, LogError> {
+    let named: Vec<&str> = [
+        &options.color_topic,
+        &options.depth_topic,
+        &options.camera_info_topic,
+    ]
+    .into_iter()
+    .flatten()
+    .map(String::as_str)
+    .collect();
+    let count_only: HashSet<String> = reader
+        .summary()
+        .map(|s| {
+            s.channels
+                .values()
+                .filter(|c| !named.contains(&c.topic.as_str()))
+                .filter(|c| {
+                    let schema = c.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("");
+                    is_rigidflow_topic(&c.topic)
+                        || !(is_image_schema(schema)
+                            || schema == schema::CAMERA_INFO
+                            || schema == schema::TF_MESSAGE)
+                })
+                .map(|c| c.topic.clone())
+                .collect()
+        })
+        .unwrap_or_default();
+    scan_with(reader, Some(count_only), progress)
+}
+
+/// The header pass; the messages of `count_only` topics are counted, not decoded.
+fn scan_with(
+    reader: &LogReader,
+    count_only: Option<HashSet<String>>,
+    mut progress: impl FnMut(u64),
+) -> Result<LogScan, LogError> {
     let path = reader.path();
     let mut topics: BTreeMap<String, TopicSummary> = BTreeMap::new();
     let mut image_stamps: HashMap<String, Vec<StampedRef>> = HashMap::new();
@@ -184,7 +235,13 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
     let mut unreadable = Vec::new();
     let mut damage = None;
     let mut ordinal = 0u64;
-    let mut iter = reader.messages_read_ahead()?;
+    let mut iter = match &count_only {
+        Some(topics) => {
+            let topics: Vec<&str> = topics.iter().map(String::as_str).collect();
+            reader.messages_counting(&topics)?
+        }
+        None => reader.messages_read_ahead()?,
+    };
     for item in iter.by_ref() {
         let message = match item {
             Ok(m) => m,
@@ -231,6 +288,10 @@ pub fn scan(reader: &LogReader, mut progress: impl FnMut(u64)) -> Result<LogScan
             .is_some_and(|s| s.encoding == "ros2msg" || s.encoding == "ros2idl");
         let is_cdr = channel.message_encoding == "cdr" && schema_ok;
         let topic = channel.topic.as_str();
+        if count_only.as_ref().is_some_and(|c| c.contains(topic)) {
+            ordinal += 1;
+            continue;
+        }
         // A message that does not decode is skipped and counted (the frame it carried
         // cannot pair); the run goes on and reports the loss.
         let decoded = (|| -> Result<Option<ros::Time>, LogError> {
