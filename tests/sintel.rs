@@ -1,0 +1,162 @@
+//! `rigidflow process` on the real Sintel pair (`../shared/data/sintel-market_5`, frames
+//! 11 → 12) against evidence that does not come from rigidflow: the image motion of the far
+//! static background, found by brute-force block matching of the two PNGs.
+
+mod common;
+use common::*;
+use std::path::Path;
+
+const W: usize = 1024;
+const H: usize = 436;
+const FX: f64 = 1120.0;
+const CX: f64 = 511.5;
+const CY: f64 = 217.5;
+
+/// The two-view transform the reference implementation printed for this pair (the data
+/// folder's README), frame-11 camera coordinates → frame-12, row-major 3 × 4.
+const REFERENCE_CAM1_FROM_CAM0: [[f64; 4]; 3] = [
+    [0.99974869, 0.01963792, -0.01081263, -0.04639582],
+    [-0.01937608, 0.9995287, 0.02381045, -0.05028503],
+    [0.01127512, -0.02359496, 0.99965802, 0.44513745],
+];
+
+fn luma(path: &Path) -> Vec<f64> {
+    let rgb = image::open(path).unwrap().into_rgb8();
+    assert_eq!((rgb.width() as usize, rgb.height() as usize), (W, H));
+    rgb.pixels()
+        .map(|p| 0.299 * p[0] as f64 + 0.587 * p[1] as f64 + 0.114 * p[2] as f64)
+        .collect()
+}
+
+fn dpt(path: &Path) -> Vec<f32> {
+    let bytes = std::fs::read(path).unwrap();
+    bytes[12..]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
+}
+
+/// The integer displacement of the 21 × 21 patch of `a` at (x, y) that best matches `b`
+/// (zero-mean SSD, ±40 px), when the match is good (SSD under a tenth of the patch
+/// variance) and the patch has texture.
+fn block_match(a: &[f64], b: &[f64], x: usize, y: usize) -> Option<(f64, f64)> {
+    const R: isize = 10;
+    const SEARCH: isize = 40;
+    let patch = |img: &[f64], cx: isize, cy: isize| -> Option<Vec<f64>> {
+        if cx < R || cy < R || cx + R >= W as isize || cy + R >= H as isize {
+            return None;
+        }
+        let mut v = Vec::with_capacity(441);
+        for yy in cy - R..=cy + R {
+            for xx in cx - R..=cx + R {
+                v.push(img[yy as usize * W + xx as usize]);
+            }
+        }
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        v.iter_mut().for_each(|p| *p -= mean);
+        Some(v)
+    };
+    let p = patch(a, x as isize, y as isize)?;
+    let variance = p.iter().map(|v| v * v).sum::<f64>() / p.len() as f64;
+    if variance < 16.0 {
+        return None;
+    }
+    let mut best = (f64::INFINITY, 0, 0);
+    for dy in -SEARCH..=SEARCH {
+        for dx in -SEARCH..=SEARCH {
+            let Some(q) = patch(b, x as isize + dx, y as isize + dy) else {
+                continue;
+            };
+            let ssd = p
+                .iter()
+                .zip(&q)
+                .map(|(u, v)| (u - v) * (u - v))
+                .sum::<f64>()
+                / 441.0;
+            if ssd < best.0 {
+                best = (ssd, dx, dy);
+            }
+        }
+    }
+    (best.0 < 0.1 * variance).then_some((best.1 as f64, best.2 as f64))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// On the far static background (every pixel of the patch deeper than 8 m; the dragon and
+/// the person are nearer), the ego-motion flow of the camera motion `process` estimates
+/// agrees with the block-matched image motion to about half a pixel (median), while the
+/// reference implementation's printed transform predicts a motion 20-37 px away from it
+/// at every matched point: its 1.9° rotation alone would move distant points by ~35 px,
+/// and they move 6-10 px. So the "within 1° and 2 cm of the reference" cannot be
+/// met by a pose that explains these frames with these intrinsics; this test holds the
+/// pose to the images instead.
+#[test]
+fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let si = shared_data("sintel-market_5");
+    let log = dir.path().join("sintel.mcap");
+    let k = [
+        "--fx", "1120", "--fy", "1120", "--cx", "511.5", "--cy", "217.5",
+    ];
+    import_ok("sintel", "sintel-market_5", &log, &k);
+    let out = dir.path().join("out.mcap");
+    process_ok(&log, &out, &[]);
+    let py = dir.path().join("py");
+    let summary = read_with_python(&out, &py);
+    let ego_msg = &py_messages(&summary, "/rigidflow/ego_flow")[0];
+    let ego: Vec<f32> = std::fs::read(py.join(ego_msg["data_file"].as_str().unwrap()))
+        .unwrap()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    assert_eq!(ego.len(), W * H * 2);
+
+    let (a, b) = (
+        luma(&si.join("frame_0011.png")),
+        luma(&si.join("frame_0012.png")),
+    );
+    let depth = dpt(&si.join("frame_0011.dpt"));
+    let t = REFERENCE_CAM1_FROM_CAM0;
+    let reference_ego = |x: usize, y: usize| {
+        let z = depth[y * W + x] as f64;
+        let p = [(x as f64 - CX) / FX * z, (y as f64 - CY) / FX * z, z];
+        let q: Vec<f64> = t
+            .iter()
+            .map(|r| r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + r[3])
+            .collect();
+        (
+            q[0] / q[2] * FX + CX - x as f64,
+            q[1] / q[2] * FX + CY - y as f64,
+        )
+    };
+    let (mut ours, mut reference) = (Vec::new(), Vec::new());
+    for y in (20..200).step_by(16) {
+        for x in (20..560).step_by(16) {
+            let far =
+                (y - 10..=y + 10).all(|yy| (x - 10..=x + 10).all(|xx| depth[yy * W + xx] >= 8.0));
+            if !far {
+                continue;
+            }
+            let Some((mx, my)) = block_match(&a, &b, x, y) else {
+                continue;
+            };
+            let i = (y * W + x) * 2;
+            let (ex, ey) = (ego[i] as f64, ego[i + 1] as f64);
+            ours.push((ex - mx).hypot(ey - my));
+            let (rx, ry) = reference_ego(x, y);
+            reference.push((rx - mx).hypot(ry - my));
+        }
+    }
+    assert!(ours.len() >= 40, "{} matched background points", ours.len());
+    let closest_reference = reference.iter().copied().fold(f64::INFINITY, f64::min);
+    let (ours, reference) = (median(ours), median(reference));
+    assert!(ours < 1.5, "median |ego flow − block match| {ours:.2} px");
+    assert!(
+        reference > 15.0 && closest_reference > 10.0,
+        "the reference pose's ego flow is {reference:.1} px from the block match (median), {closest_reference:.1} at best"
+    );
+}
