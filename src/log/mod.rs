@@ -3,6 +3,7 @@
 //! deterministic writing.
 
 pub mod aux;
+pub mod drop_behind;
 pub mod image;
 pub mod reader;
 pub mod rgbd;

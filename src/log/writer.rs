@@ -14,6 +14,7 @@ use mcap::records::MessageHeader;
 use mcap::{Compression, WriteOptions, Writer};
 use serde::Serialize;
 
+use super::drop_behind::DropBehind;
 use super::ros::{self, encode_cdr_into};
 use super::schema::ros2msg_definition;
 use super::LogError;
@@ -36,7 +37,7 @@ pub enum OutputCompression {
 pub struct LogWriter {
     path: PathBuf,
     partial_path: PathBuf,
-    writer: Writer<BufWriter<File>>,
+    writer: Writer<BufWriter<DropBehind>>,
     channels: BTreeMap<String, u16>,
     sequences: BTreeMap<u16, u32>,
     messages: u64,
@@ -87,7 +88,7 @@ impl LogWriter {
             _ => options,
         };
         let writer = options
-            .create(BufWriter::with_capacity(1 << 20, file))
+            .create(BufWriter::with_capacity(1 << 20, DropBehind::new(file)))
             .map_err(|e| mcap_err(path, e))?;
         Ok(Self {
             path: path.to_path_buf(),
@@ -343,7 +344,7 @@ impl LogWriter {
             path: self.partial_path.clone(),
             cause: e.into_error(),
         })?;
-        file.sync_all().map_err(|cause| LogError::Io {
+        file.get_ref().sync_all().map_err(|cause| LogError::Io {
             path: self.partial_path.clone(),
             cause,
         })?;
