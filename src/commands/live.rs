@@ -82,7 +82,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     let mut writer = args
         .output
         .as_deref()
-        .map(|o| LogWriter::create(o, args.compression))
+        .map(|o| LogWriter::create_dropping_cache(o, args.compression))
         .transpose()?;
 
     // When each frame became available, by stamp: the start of its pair's latency.

@@ -79,7 +79,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
     // Frames kept for the recording (the sink sees only the pair results).
     let kept_frames = KeptFrames::new(recorder.is_some());
-    let mut writer = LogWriter::create(&output, args.compression)?;
+    let mut writer = LogWriter::create_dropping_cache(&output, args.compression)?;
     let pairs_total = streams.pairs.len().saturating_sub(1) as u64;
     let bar = super::progress_bar(pairs_total, "pairs");
     let started = Instant::now();

@@ -9,7 +9,9 @@
 //! each finished 32 MiB window of the file is handed to writeback, and the window two
 //! before it, written back by then, is dropped from the cache, so the cache holds about
 //! 100 MB of the output and its pages are recycled. Nothing waits for the disk: pages
-//! still dirty are simply kept.
+//! still dirty are simply kept. `process` and `live` write their outputs this way
+//! (`LogWriter::create_dropping_cache`); `synth` and `import` keep their logs cached, as
+//! they are usually read next.
 
 use std::fs::File;
 use std::io::{Seek, SeekFrom, Write};
@@ -21,6 +23,8 @@ const WINDOW: u64 = 32 << 20;
 /// writer (see the module comment). Reads and the file's content are unaffected.
 pub struct DropBehind {
     file: File,
+    /// Whether the hints are given at all (a log about to be read again keeps its pages).
+    enabled: bool,
     /// Current write position.
     pos: u64,
     /// End of the last window handed to writeback.
@@ -28,10 +32,12 @@ pub struct DropBehind {
 }
 
 impl DropBehind {
-    /// Wraps a file opened for writing at its start.
-    pub fn new(file: File) -> Self {
+    /// Wraps a file opened for writing at its start; `enabled` false passes the writes
+    /// through and leaves the page cache alone.
+    pub fn new(file: File, enabled: bool) -> Self {
         Self {
             file,
+            enabled,
             pos: 0,
             marked: 0,
         }
@@ -43,7 +49,7 @@ impl DropBehind {
     }
 
     fn advise(&mut self) {
-        while self.pos >= self.marked + WINDOW {
+        while self.enabled && self.pos >= self.marked + WINDOW {
             let window = self.marked;
             self.marked += WINDOW;
             // Start writing the window just finished back; drop the one two before it.
@@ -108,7 +114,7 @@ mod tests {
         // (three windows' hints), one seek back to patch the start, read back equal.
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("out.bin");
-        let mut w = DropBehind::new(File::create(&path).unwrap());
+        let mut w = DropBehind::new(File::create(&path).unwrap(), true);
         let piece: Vec<u8> = (0..1_000_003u32).map(|i| (i % 251) as u8).collect();
         let mut want = Vec::new();
         while want.len() < 80 << 20 {

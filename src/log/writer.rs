@@ -63,8 +63,26 @@ fn mcap_err(path: &Path, e: mcap::McapError) -> LogError {
 }
 
 impl LogWriter {
-    /// Starts writing `path` (through `path.partial` until [`LogWriter::finish`]).
+    /// Starts writing `path` (through `path.partial` until [`LogWriter::finish`]), keeping
+    /// what it writes in the page cache (a log that is read next: synth, import).
     pub fn create(path: &Path, compression: OutputCompression) -> Result<Self, LogError> {
+        Self::create_with(path, compression, false)
+    }
+
+    /// [`LogWriter::create`] for a large output written front to back (process, live):
+    /// its pages leave the page cache behind the writer ([`DropBehind`]).
+    pub fn create_dropping_cache(
+        path: &Path,
+        compression: OutputCompression,
+    ) -> Result<Self, LogError> {
+        Self::create_with(path, compression, true)
+    }
+
+    fn create_with(
+        path: &Path,
+        compression: OutputCompression,
+        drop_behind: bool,
+    ) -> Result<Self, LogError> {
         let mut partial = path.as_os_str().to_owned();
         partial.push(".partial");
         let partial_path = PathBuf::from(partial);
@@ -88,7 +106,10 @@ impl LogWriter {
             _ => options,
         };
         let writer = options
-            .create(BufWriter::with_capacity(1 << 20, DropBehind::new(file)))
+            .create(BufWriter::with_capacity(
+                1 << 20,
+                DropBehind::new(file, drop_behind),
+            ))
             .map_err(|e| mcap_err(path, e))?;
         Ok(Self {
             path: path.to_path_buf(),
