@@ -156,13 +156,7 @@ impl LogReader {
         let mut iter = self.open_messages(false)?;
         match &mut iter.inner {
             Inner::Indexed { channels, keep, .. } => {
-                *keep = Some(
-                    channels
-                        .iter()
-                        .filter(|(_, c)| topics.contains(&c.topic.as_str()))
-                        .map(|(&id, _)| id)
-                        .collect(),
-                );
+                *keep = Some(channel_ids(channels, topics));
             }
             Inner::Linear(_) => {
                 iter.keep_topics = Some(topics.iter().map(|t| t.to_string()).collect());
@@ -185,13 +179,7 @@ impl LogReader {
             ..
         } = &mut iter.inner
         {
-            *set = Some(
-                channels
-                    .iter()
-                    .filter(|(_, c)| count_only.contains(&c.topic.as_str()))
-                    .map(|(&id, _)| id)
-                    .collect(),
-            );
+            *set = Some(channel_ids(channels, count_only));
         }
         Ok(iter)
     }
@@ -449,6 +437,18 @@ impl MessageIter {
             }
         }
     }
+}
+
+/// The ids of the channels on `topics`.
+fn channel_ids(
+    channels: &std::collections::HashMap<u16, Arc<mcap::Channel<'static>>>,
+    topics: &[&str],
+) -> std::collections::HashSet<u16> {
+    channels
+        .iter()
+        .filter(|(_, c)| topics.contains(&c.topic.as_str()))
+        .map(|(&id, _)| id)
+        .collect()
 }
 
 /// Whether the chunk's message index shows that it holds no message of the `keep`

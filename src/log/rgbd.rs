@@ -601,7 +601,7 @@ impl LogScan {
                     .iter()
                     .filter(|t| is_image_schema(&t.schema))
                     // rigidflow's own outputs and ground truth are images but not camera streams.
-                    .filter(|t| !t.topic.starts_with("/gt/") && !t.topic.starts_with("/rigidflow/"))
+                    .filter(|t| !is_rigidflow_topic(&t.topic))
                     .filter(|t| {
                         t.image_kind != Some(ImageKind::Color)
                             && t.image_kind != Some(ImageKind::Depth)
