@@ -418,6 +418,13 @@ pub struct PipelineArgs {
     /// the first camera motion and no second refinement.
     #[arg(long)]
     pub no_rigidity_check: bool,
+    /// The output mask calls a pixel rigid where the RTN is at least this sure of it
+    /// (0-1, its rigid-class probability), and the geometric check did not decide
+    /// otherwise. The network, trained with a class-balanced loss, leans to "moving";
+    /// the camera-motion estimate always uses its own 0.5 decision, which keeps movers
+    /// out of the pose. Higher values call more pixels moving.
+    #[arg(long, value_name = "P", default_value_t = 0.35, value_parser = parse_probability)]
+    pub rigid_probability: f64,
     /// End with the flow-based camera motion, as the paper does: no dense RGB-D alignment
     /// of the rigid region (photometric and depth error, Tukey-weighted, coarse to fine)
     /// after it. The alignment corrects the pose where the optical flow of the static
@@ -649,6 +656,15 @@ pub struct TrainArgs {
     pub validation_pairs: usize,
 }
 
+/// A probability in (0, 1].
+fn parse_probability(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(p) if p > 0.0 && p <= 1.0 => Ok(p),
+        Ok(p) => Err(format!("{p} is not a probability in (0, 1]")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// The command-line spelling of a value-enum value.
 fn value_name<T: clap::ValueEnum>(v: &T) -> String {
     v.to_possible_value()
@@ -671,6 +687,8 @@ impl PipelineArgs {
             value_name(&self.pose),
             "--ransac-seed".into(),
             self.ransac_seed.to_string(),
+            "--rigid-probability".into(),
+            self.rigid_probability.to_string(),
         ];
         let d = &self.dis;
         let overrides: [(&str, Option<String>); 8] = [

@@ -503,10 +503,17 @@ pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
             .then(VerifyConfig::default),
         // The alignment corrects the errors of estimated flow; oracle flow has none.
         direct: (!args.no_dense_alignment && args.flow != FlowArg::Gt).then(DirectConfig::default),
+        output_rigid_from: output_rigid_from(args.rigid_probability),
         ..PoseConfig::default()
     };
     pose.ransac.seed = args.ransac_seed;
     PoseStage::new(pose)
+}
+
+/// The graded-mask value (probability × 255, see `rtn::model::RtnOutput`) from which the
+/// output calls a pixel rigid: the smallest value whose probability is at least `p`.
+fn output_rigid_from(p: f64) -> u8 {
+    (p * 255.0).ceil().clamp(1.0, 255.0) as u8
 }
 
 /// Counts of the notes the pose stage left on pairs.
@@ -624,4 +631,39 @@ pub fn write_pair(
         },
     };
     writer.write(topics::STATS, schema::PAIR_STATS, t, &stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cli::{Cli, Command};
+    use crate::pipeline::pair::DEFAULT_OUTPUT_RIGID_FROM;
+    use clap::Parser;
+
+    fn rigid_probability(extra: &[&str]) -> Result<f64, clap::Error> {
+        let argv = [&["rigidflow", "process", "in.mcap"], extra].concat();
+        match Cli::try_parse_from(argv)?.command {
+            Some(Command::Process(a)) => Ok(a.pipeline.rigid_probability),
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    /// The CLI's default probability is the library's default threshold, 0.5 is the
+    /// network's own decision (128), and values outside (0, 1] are refused.
+    #[test]
+    fn the_rigid_probability_maps_to_the_output_threshold() {
+        assert_eq!(
+            output_rigid_from(rigid_probability(&[]).unwrap()),
+            DEFAULT_OUTPUT_RIGID_FROM
+        );
+        assert_eq!(output_rigid_from(0.5), crate::refine::RIGID_FROM);
+        assert_eq!(output_rigid_from(1.0), 255);
+        assert_eq!(output_rigid_from(1e-9), 1);
+        for bad in ["0", "1.5", "-0.2", "NaN", "half"] {
+            assert!(
+                rigid_probability(&["--rigid-probability", bad]).is_err(),
+                "{bad}"
+            );
+        }
+    }
 }

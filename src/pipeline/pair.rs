@@ -43,7 +43,20 @@ pub struct PoseConfig {
     /// Dense RGB-D alignment of the rigid region after the flow-based estimate (see
     /// [`refine::direct`]); `None` ends with the flow-based pose, as the paper does.
     pub direct: Option<DirectConfig>,
+    /// The output mask calls a pixel rigid from this graded rigidity (the RTN's rigid
+    /// probability × 255; see [`crate::rtn::model::RtnOutput`]); the pose stage always takes
+    /// the network's own decision ([`refine::is_rigid`], 128). A binary mask (ground
+    /// truth, 0 / 255) comes out the same for any value in 1-255.
+    pub output_rigid_from: u8,
 }
+
+/// [`PoseConfig::output_rigid_from`] by default: a rigid probability of 0.35 (89.25,
+/// rounded up). The RTN's class-balanced loss weights up the moving class (the rarer one
+/// in its training batches), so the network calls a pixel moving before moving is the
+/// likelier class. That caution suits the pose stage, which wants no mover among its
+/// points; the output mask scores better a little lower (models/README.md: mean IoU
+/// 0.691 → 0.710 on `high` seeds 201-216, where 0.3 and 0.35 tied).
+pub const DEFAULT_OUTPUT_RIGID_FROM: u8 = 90;
 
 /// Thresholds of the geometric rigidity check that follows the first refinement.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -82,6 +95,7 @@ impl Default for PoseConfig {
             // a ground-truth mask is kept as it is.
             verify: None,
             direct: Some(DirectConfig::default()),
+            output_rigid_from: DEFAULT_OUTPUT_RIGID_FROM,
         }
     }
 }
@@ -96,7 +110,8 @@ pub struct PairInputs<'a> {
     pub forward_flow: &'a FlowField,
     /// Flow t+1 → t.
     pub backward_flow: &'a FlowField,
-    /// Rigidity of frame t (255 rigid); `None` = every pixel rigid ("refine only").
+    /// Rigidity of frame t (≥ 128 rigid, graded by the RTN); `None` = every pixel rigid
+    /// ("refine only").
     pub rigidity0: Option<&'a Mask>,
     /// Rigidity of frame t+1.
     pub rigidity1: Option<&'a Mask>,
@@ -252,7 +267,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid())),
         _ => None,
     };
-    let rigidity = match (check_from, cfg.verify, inputs.rigidity0) {
+    let mut rigidity = match (check_from, cfg.verify, inputs.rigidity0) {
         (Some(start), Some(verify), _) => verify_rigidity(
             &start,
             inputs.forward_flow,
@@ -264,6 +279,11 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         (_, _, Some(mask0)) => mask0.clone(),
         (_, _, None) => all_rigid(),
     };
+    // The output is binary: the check set what the geometry decides, the rest is the
+    // network's graded call, thresholded where it is calibrated.
+    for v in &mut rigidity.data {
+        *v = if *v >= cfg.output_rigid_from { 255 } else { 0 };
+    }
     Ok(PairResult {
         cam1_from_cam0,
         motion,
@@ -399,6 +419,62 @@ mod tests {
             "{static_kept} of {static_px} static pixels rigid"
         );
         assert!(agree as f64 > 0.85 * n, "agreement {}", agree as f64 / n);
+    }
+
+    /// The output mask thresholds a graded rigidity at `output_rigid_from`, the pose at
+    /// the network's own 0.5 (128): a block of static pixels graded 100 (a rigid
+    /// probability of 0.39) comes out rigid at the default (90) and moving at 128, the
+    /// camera motion is the same either way, and the output holds only 0 and 255.
+    #[test]
+    fn the_output_threshold_moves_the_mask_and_not_the_pose() {
+        use crate::synth::{SynthConfig, SynthPreset, SynthSequence};
+        let cfg = SynthConfig::new(SynthPreset::Mid, 3, 2).with_size(96, 72);
+        let steps: Vec<_> = SynthSequence::new(&cfg).unwrap().iter().collect();
+        let gt = steps[0].pair.as_ref().unwrap();
+        let (f0, f1) = (steps[0].frame.to_rgbd(), steps[1].frame.to_rgbd());
+        let truth = &steps[0].frame.rigidity;
+        let mut graded = truth.clone();
+        for v in &mut graded.data {
+            *v = if refine::is_rigid(*v) { 200 } else { 0 };
+        }
+        let mut unsure = 0usize;
+        for y in 4..20 {
+            for x in 4..20 {
+                if refine::is_rigid(*truth.at(x, y)) {
+                    *graded.at_mut(x, y) = 100;
+                    unsure += 1;
+                }
+            }
+        }
+        assert!(unsure > 100, "the block must hold static pixels");
+        let inputs = PairInputs {
+            frame0: &f0,
+            frame1: &f1,
+            forward_flow: &gt.optical_flow,
+            backward_flow: &gt.optical_flow_backward,
+            rigidity0: Some(&graded),
+            rigidity1: None,
+            init: Se3::identity(),
+        };
+        let run = |output_rigid_from| {
+            let pose = PoseConfig {
+                direct: None,
+                output_rigid_from,
+                ..PoseConfig::default()
+            };
+            estimate_pair(&pose, &inputs).unwrap()
+        };
+        let (calibrated, strict) = (run(DEFAULT_OUTPUT_RIGID_FROM), run(128));
+        assert_eq!(calibrated.cam1_from_cam0, strict.cam1_from_cam0);
+        assert!(calibrated.rigidity.data.iter().all(|&v| v == 0 || v == 255));
+        for y in 4..20 {
+            for x in 4..20 {
+                if refine::is_rigid(*truth.at(x, y)) {
+                    assert_eq!(*calibrated.rigidity.at(x, y), 255, "({x}, {y})");
+                    assert_eq!(*strict.rigidity.at(x, y), 0, "({x}, {y})");
+                }
+            }
+        }
     }
 
     /// The check marks agreeing pixels rigid, strongly disagreeing ones moving, leaves the

@@ -963,8 +963,8 @@ impl Wire for FlowPairMsg {
     }
 }
 
-/// The rigidity stage's output for pair `seq`: both frames' rigidity (255 rigid) and
-/// the initial camera motion, or no masks ("refine only" / no RTN).
+/// The rigidity stage's output for pair `seq`: both frames' rigidity (graded, ≥ 128 rigid;
+/// see `rtn::model::RtnOutput`) and the initial camera motion, or no masks ("refine only").
 #[derive(Clone, Debug, PartialEq)]
 pub struct RigidityMsg {
     /// Pair index.

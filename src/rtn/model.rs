@@ -2,8 +2,10 @@
 //! `run_inference.py` does): the network runs on (t, t+1) and on (t+1, t), the forward
 //! pass giving the camera motion `cam1_from_cam0` (the refinement's initial pose) and
 //! frame t's rigidity, the backward pass frame t+1's rigidity. The full-resolution logits
-//! are bilinearly resampled to the input image size and thresholded (rigid where the
-//! rigid logit is larger).
+//! are bilinearly resampled to the input image size and stored as the rigid class's
+//! probability (softmax of the two logits) in 0-255, at least 128 exactly where the rigid
+//! logit is larger, so that [`crate::refine::is_rigid`] reads the network's own decision
+//! and the output stage can apply a calibrated one (`PoseConfig::output_rigid_from`).
 //!
 //! Model files are safetensors holding every parameter under the released model's names
 //! plus `rtn.config` = `[width_multiplier, input_width, input_height]`.
@@ -29,9 +31,10 @@ const CONFIG_TENSOR: &str = "rtn.config";
 pub struct RtnOutput {
     /// Camera motion from frame t to t+1 (`p1 = cam1_from_cam0 * p0`).
     pub cam1_from_cam0: Se3,
-    /// Rigidity of frame t's pixels at its resolution: 255 rigid (static), 0 moving.
+    /// Rigidity of frame t's pixels at its resolution: the rigid probability × 255
+    /// (255 surely static, 0 surely moving; ≥ 128 where the network calls it rigid).
     pub rigidity0: Mask,
-    /// Rigidity of frame t+1's pixels (from the backward pass), 255 rigid.
+    /// Rigidity of frame t+1's pixels (from the backward pass), graded the same way.
     pub rigidity1: Mask,
 }
 
@@ -181,8 +184,8 @@ impl RtnModel {
     }
 }
 
-/// Thresholds a `nw × nh` logit margin bilinearly resampled to `w × h` (pixel-centre
-/// convention): 255 where the rigid class wins.
+/// A `nw × nh` logit margin (rigid minus moving) bilinearly resampled to `w × h`
+/// (pixel-centre convention) as the graded mask of [`RtnOutput`].
 fn resample_mask(margin: &[f32], nw: usize, nh: usize, w: usize, h: usize) -> Mask {
     // Source coordinate of an output pixel centre: (lower index, upper index, weight).
     let taps = |n_out: usize, n_in: usize| -> Vec<(usize, usize, f32)> {
@@ -205,10 +208,22 @@ fn resample_mask(margin: &[f32], nw: usize, nh: usize, w: usize, h: usize) -> Ma
         for (o, &(x0, x1, ax)) in out.data[y * w..(y + 1) * w].iter_mut().zip(&cols) {
             let v = (1.0 - ay) * ((1.0 - ax) * r0[x0] + ax * r0[x1])
                 + ay * ((1.0 - ax) * r1[x0] + ax * r1[x1]);
-            *o = if v > 0.0 { 255 } else { 0 };
+            *o = graded_rigidity(v);
         }
     }
     out
+}
+
+/// The rigid probability `σ(margin)` of a two-class logit margin in 0-255, kept on the
+/// side of 128 that the margin's sign decides (the rounding must not flip a decision).
+fn graded_rigidity(margin: f32) -> u8 {
+    let p = 1.0 / (1.0 + (-margin).exp());
+    let q = (p * 255.0).round().clamp(0.0, 255.0) as u8;
+    if margin > 0.0 {
+        q.max(crate::refine::RIGID_FROM)
+    } else {
+        q.min(crate::refine::RIGID_FROM - 1)
+    }
 }
 
 #[cfg(test)]
@@ -270,13 +285,28 @@ mod tests {
     #[test]
     fn resampled_mask_follows_the_margin_sign() {
         // Proves the map back to input resolution: a left-negative / right-positive
-        // margin gives a mask that is 0 on the left half and 255 on the right half.
+        // margin gives a mask that is moving on the left half and rigid on the right,
+        // graded by the probability: σ(∓8) × 255 rounds to 0 and 255 far from the edge,
+        // and the two pixels beside it, where the resampled margin is ∓4, get σ(∓4).
         let margin: Vec<f32> = (0..4 * 2)
-            .map(|i| if i % 4 < 2 { -1.0 } else { 1.0 })
+            .map(|i| if i % 4 < 2 { -8.0 } else { 8.0 })
             .collect();
         let m = resample_mask(&margin, 4, 2, 8, 4);
         for y in 0..4 {
-            assert_eq!(m.row(y), &[0, 0, 0, 0, 255, 255, 255, 255]);
+            assert_eq!(m.row(y), &[0, 0, 0, 5, 250, 255, 255, 255]);
         }
+    }
+
+    #[test]
+    fn graded_rigidity_is_the_probability_and_keeps_the_decision() {
+        // Proves the grading: σ(0.5) = 0.622 → 159, σ(−2) = 0.119 → 30, and a margin
+        // just either side of 0 stays on its side of the rigid threshold (128) although
+        // σ × 255 rounds to 128 for both.
+        assert_eq!(graded_rigidity(0.5), 159);
+        assert_eq!(graded_rigidity(-2.0), 30);
+        assert_eq!(graded_rigidity(1e-4), crate::refine::RIGID_FROM);
+        assert_eq!(graded_rigidity(-1e-4), crate::refine::RIGID_FROM - 1);
+        assert_eq!(graded_rigidity(0.0), crate::refine::RIGID_FROM - 1);
+        assert_eq!((graded_rigidity(30.0), graded_rigidity(-30.0)), (255, 0));
     }
 }
