@@ -58,6 +58,7 @@ fn bench(c: &mut Criterion) {
         backward_flow: &gt.optical_flow_backward,
         rigidity0: Some(&gt.rigidity),
         rigidity1: Some(&gt.rigidity_backward),
+        output_rigidity0: None,
         init: Se3::identity(),
     };
     let pose_cfg = PoseConfig {

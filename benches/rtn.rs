@@ -3,7 +3,9 @@
 //! RgbdFrame pair (preset high) at 640×480 and at 320×240: encoding and resizing to the
 //! network size, one batch of two through the network, and the masks resampled back to
 //! the input size — what `RtnModel::infer` does for `rigidflow process`. candle and
-//! rayon are limited to 2 threads. Run: `cargo bench --bench rtn`.
+//! rayon are limited to 2 threads. Then the same with the output pass of
+//! `--rtn-output-size 256x192` (one more forward pass at that size), what it costs.
+//! Run: `cargo bench --bench rtn`.
 
 mod support;
 
@@ -40,8 +42,8 @@ fn pair(width: usize, height: usize) -> (RgbdFrame, RgbdFrame) {
     (frame(0), frame(1))
 }
 
-fn bench(c: &mut Criterion, model: &RtnModel) {
-    let mut group = c.benchmark_group("rtn_infer_both_directions");
+fn bench(c: &mut Criterion, model: &RtnModel, name: &str) {
+    let mut group = c.benchmark_group(name);
     group.sample_size(30);
     for (w, h) in [(640, 480), (320, 240)] {
         let (f0, f1) = pair(w, h);
@@ -55,9 +57,13 @@ fn bench(c: &mut Criterion, model: &RtnModel) {
         let wall_ms = t0.elapsed().as_secs_f64() * 1e3 / n as f64;
         let cpu_ms = (support::process_cpu_s() - c0) * 1e3 / n as f64;
         let c = model.config();
+        let extra = model
+            .output_size()
+            .map_or_else(String::new, |(ow, oh)| format!(" + output pass {ow}×{oh}"));
         eprintln!(
-            "{w}×{h} → network {}×{} (×{}): {wall_ms:.1} ms wall, {cpu_ms:.1} ms CPU per pair \
-             (both directions, {THREADS} threads; goal ≤ 40 ms)",
+            "{w}×{h} → network {}×{} (×{}){extra}: {wall_ms:.1} ms wall, {cpu_ms:.1} ms CPU \
+             per pair (both directions, {THREADS} threads; goal ≤ 40 ms without the output \
+             pass)",
             c.input_width, c.input_height, c.width_multiplier
         );
         group.bench_function(format!("{w}x{h}"), |b| {
@@ -72,8 +78,11 @@ fn main() {
     // Before any pool exists: candle's CPU pool and rayon's read these.
     std::env::set_var("RAYON_NUM_THREADS", THREADS);
     std::env::set_var("CANDLE_NUM_THREADS", THREADS);
-    let model = shipped_model();
     let mut c = Criterion::default().configure_from_args();
-    bench(&mut c, &model);
+    bench(&mut c, &shipped_model(), "rtn_infer_both_directions");
+    let sharp = shipped_model()
+        .with_output_size(Some((256, 192)))
+        .expect("output pass size");
+    bench(&mut c, &sharp, "rtn_infer_with_output_pass_256x192");
     c.final_summary();
 }

@@ -3,13 +3,25 @@
 
 use std::process::ExitCode;
 
-use clap::Parser;
+use clap::{CommandFactory, Parser};
 use rigidflow::cli::{Cli, Command};
 use rigidflow::commands::{self, Outcome};
 
 fn main() -> ExitCode {
     rigidflow::allocator::keep_freed_memory();
     let cli = Cli::parse();
+    let pipeline = match &cli.command {
+        Some(Command::Process(a)) => Some(&a.pipeline),
+        Some(Command::Live(a)) => Some(&a.pipeline),
+        Some(Command::Stage(a)) => Some(&a.pipeline),
+        _ => None,
+    };
+    if let Some(Err(why)) = pipeline.map(|p| p.check()) {
+        // A bad combination of arguments: clap's message and exit code (2).
+        Cli::command()
+            .error(clap::error::ErrorKind::ArgumentConflict, why)
+            .exit();
+    }
     rigidflow::log::set_max_record_bytes((cli.max_message_mb << 20) as usize);
     // iceoryx2 reports a missing config file as a warning on every start; its defaults
     // are what rigidflow wants, so keep only real errors on stderr.

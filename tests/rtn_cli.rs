@@ -129,3 +129,66 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
         "shipped RTN mean IoU {shipped:.3} vs all rigid {all_rigid:.3}"
     );
 }
+
+/// `--rtn-output-size` draws the output mask from a larger-input RTN pass: on a held-out
+/// `high` log (seed 202 of the model card's table, 6 frames at 320 × 240) the mean IoU
+/// rises (0.757 → 0.813 when written; 0.78 → 0.84 on its 16-frame log), while every
+/// pair's camera motion stays bit-identical, because the pose keeps the model's own
+/// input size. A conflicting flag is refused as a bad argument.
+#[test]
+fn the_output_pass_sharpens_the_mask_and_keeps_the_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("high.mcap");
+    synth_ok(&log, ("high", "202", "6"), ("320", "240"), &[]);
+    let report = |extra: &[&str], name: &str| -> serde_json::Value {
+        let out = dir.path().join(format!("{name}.mcap"));
+        process_ok(&log, &out, extra);
+        let run = rigidflow(&[
+            "eval",
+            out.to_str().unwrap(),
+            "--gt",
+            log.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(run.code, 0, "{}", run.stderr);
+        serde_json::from_str(&run.stdout).unwrap()
+    };
+    let (plain, sharp) = (
+        report(&[], "plain"),
+        report(&["--rtn-output-size", "256x192"], "sharp"),
+    );
+    let pairs = |r: &serde_json::Value| r["pairs"].as_array().unwrap().clone();
+    let mean_iou = |r: &serde_json::Value| {
+        let p = pairs(r);
+        p.iter()
+            .map(|p| p["rigidity_mean_iou"].as_f64().unwrap())
+            .sum::<f64>()
+            / p.len() as f64
+    };
+    assert_eq!(pairs(&plain).len(), 5);
+    for (a, b) in pairs(&plain).iter().zip(&pairs(&sharp)) {
+        for key in ["rpe_t_m", "rpe_r_deg", "ef_epe_px"] {
+            assert_eq!(a[key], b[key], "pair {}: {key}", a["pair"]);
+        }
+    }
+    let (before, after) = (mean_iou(&plain), mean_iou(&sharp));
+    assert!(after > before + 0.02, "mean IoU {before:.3} → {after:.3}");
+    let out = dir.path().join("bad.mcap");
+    let run = rigidflow(&[
+        "process",
+        log.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--rigidity",
+        "none",
+        "--rtn-output-size",
+        "256x192",
+    ]);
+    assert_eq!(run.code, 2, "{}", run.stderr);
+    assert!(
+        run.stderr.contains("needs --rigidity rtn"),
+        "{}",
+        run.stderr
+    );
+    assert!(!out.exists());
+}

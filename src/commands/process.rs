@@ -483,8 +483,13 @@ pub fn rigidity_stage(
     args: &PipelineArgs,
     reader: Option<&LogReader>,
 ) -> anyhow::Result<RigidityStage> {
+    args.check().map_err(anyhow::Error::msg)?;
     let source = match (args.rigidity, reader) {
-        (RigidityArg::Rtn, _) => RigiditySource::Rtn(Box::new(load_model(args.model.as_deref())?)),
+        (RigidityArg::Rtn, _) => RigiditySource::Rtn(Box::new(
+            load_model(args.model.as_deref())?
+                .with_output_size(args.rtn_output_size)
+                .context("--rtn-output-size")?,
+        )),
         (RigidityArg::Gt, Some(reader)) => {
             RigiditySource::GroundTruth(Box::new(AuxReader::new(reader, &[topics::GT_RIGIDITY])?))
         }

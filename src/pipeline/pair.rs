@@ -115,6 +115,9 @@ pub struct PairInputs<'a> {
     pub rigidity0: Option<&'a Mask>,
     /// Rigidity of frame t+1.
     pub rigidity1: Option<&'a Mask>,
+    /// Frame t's rigidity for the output mask only (the RTN's larger-input pass), in
+    /// place of `rigidity0` there; `None` uses `rigidity0`.
+    pub output_rigidity0: Option<&'a Mask>,
     /// Initial camera motion (the RTN pose, or identity).
     pub init: Se3,
 }
@@ -263,7 +266,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // static points) and the pose came from every pixel, from all rigid, as that pose
     // assumed, instead of the mask the pose refuted.
     let check_from = match (inputs.rigidity0, &checked, rigidity_dropped, &result) {
-        (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(mask0)),
+        (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(
+            inputs.output_rigidity0.unwrap_or(mask0),
+        )),
         (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid())),
         _ => None,
     };
@@ -276,7 +281,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             verify.moving_above_px,
             result.as_ref().ok().map(|r| &r.occlusion),
         ),
-        (_, _, Some(mask0)) => mask0.clone(),
+        (_, _, Some(mask0)) => inputs.output_rigidity0.unwrap_or(mask0).clone(),
         (_, _, None) => all_rigid(),
     };
     // The output is binary: the check set what the geometry decides, the rest is the
@@ -388,6 +393,7 @@ mod tests {
             backward_flow: &gt.optical_flow_backward,
             rigidity0: Some(&all_moving),
             rigidity1: Some(&all_moving),
+            output_rigidity0: None,
             init: Se3::identity(),
         };
         let pose = PoseConfig {
@@ -454,6 +460,7 @@ mod tests {
             backward_flow: &gt.optical_flow_backward,
             rigidity0: Some(&graded),
             rigidity1: None,
+            output_rigidity0: None,
             init: Se3::identity(),
         };
         let run = |output_rigid_from| {

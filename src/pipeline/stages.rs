@@ -111,9 +111,11 @@ impl RigidityStage {
             stamp_ns: f0.stamp_ns,
             detail,
         };
+        let mut output_rigidity0 = None;
         let (rigidity0, rigidity1, init) = match &mut self.source {
             RigiditySource::Rtn(model) => {
                 let out = model.infer(f0, f1).map_err(|e| fail(e.to_string()))?;
+                output_rigidity0 = out.output_rigidity0;
                 (Some(out.rigidity0), Some(out.rigidity1), out.cam1_from_cam0)
             }
             RigiditySource::GroundTruth(aux) => {
@@ -138,6 +140,7 @@ impl RigidityStage {
             stamp_ns: f0.stamp_ns,
             rigidity0,
             rigidity1,
+            output_rigidity0,
             init,
         })
     }
@@ -209,6 +212,7 @@ impl PoseStage {
             backward_flow: &flow.backward,
             rigidity0: rigidity.rigidity0.as_ref(),
             rigidity1: rigidity.rigidity1.as_ref(),
+            output_rigidity0: rigidity.output_rigidity0.as_ref(),
             init: rigidity.init,
         };
         let cfg = &self.cfg;

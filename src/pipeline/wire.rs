@@ -963,8 +963,9 @@ impl Wire for FlowPairMsg {
     }
 }
 
-/// The rigidity stage's output for pair `seq`: both frames' rigidity (graded, ≥ 128 rigid;
-/// see `rtn::model::RtnOutput`) and the initial camera motion, or no masks ("refine only").
+/// The rigidity stage's output for pair `seq`: both frames' rigidity (≥ 128 rigid, frame
+/// t's graded; see `rtn::model::RtnOutput`) and the initial camera motion, or no masks
+/// ("refine only").
 #[derive(Clone, Debug, PartialEq)]
 pub struct RigidityMsg {
     /// Pair index.
@@ -975,6 +976,9 @@ pub struct RigidityMsg {
     pub rigidity0: Option<Mask>,
     /// Rigidity of frame t+1, or `None`.
     pub rigidity1: Option<Mask>,
+    /// Frame t's rigidity for the output mask from the RTN's larger-input pass, or `None`
+    /// (see `rtn::model::RtnOutput::output_rigidity0`).
+    pub output_rigidity0: Option<Mask>,
     /// Initial camera motion cam1_from_cam0 (the RTN pose, or identity).
     pub init: Se3,
 }
@@ -982,12 +986,13 @@ pub struct RigidityMsg {
 impl Wire for RigidityMsg {
     const KIND: u16 = 3;
     const NAME: &'static str = "rigidity";
-    const PLANE_COUNT: usize = 2;
+    const PLANE_COUNT: usize = 3;
 
     fn planes(&self) -> PlaneList<'_> {
         PlaneList::new()
             .with(self.rigidity0.as_ref().map(PlaneSrc::of))
             .with(self.rigidity1.as_ref().map(PlaneSrc::of))
+            .with(self.output_rigidity0.as_ref().map(PlaneSrc::of))
     }
 
     fn fill_header(&self, h: &mut SampleHeader) {
@@ -1002,6 +1007,7 @@ impl Wire for RigidityMsg {
             stamp_ns: v.header().stamp_ns,
             rigidity0: v.optional_plane(0, "rigidity0")?,
             rigidity1: v.optional_plane(1, "rigidity1")?,
+            output_rigidity0: v.optional_plane(2, "output_rigidity0")?,
             init: v.pose(0),
         })
     }
@@ -1239,21 +1245,28 @@ mod tests {
         assert_eq!(bits(&back.forward.data), bits(&flow.forward.data));
         assert_eq!(back.backward, flow.backward);
         assert_eq!((back.seq, back.stamp_ns), (5, 99));
-        for (m0, m1) in [
-            (None, None),
-            (Some(plane(4, 3, |i| i as u8)), None),
-            (None, Some(Mask::filled(0, 0, 0))),
+        for (m0, m1, out0) in [
+            (None, None, None),
+            (Some(plane(4, 3, |i| i as u8)), None, None),
+            (None, Some(Mask::filled(0, 0, 0)), None),
+            (
+                Some(plane(4, 3, |i| i as u8)),
+                Some(plane(4, 3, |i| 3 * i as u8)),
+                Some(plane(4, 3, |i| 200 - i as u8)),
+            ),
         ] {
             let msg = RigidityMsg {
                 seq: 1,
                 stamp_ns: 2,
                 rigidity0: m0,
                 rigidity1: m1,
+                output_rigidity0: out0,
                 init: pose(),
             };
             let back = round_trip(&msg);
             assert_eq!(back.rigidity0, msg.rigidity0);
             assert_eq!(back.rigidity1, msg.rigidity1);
+            assert_eq!(back.output_rigidity0, msg.output_rigidity0);
             assert!(same_pose(&back.init, &msg.init));
         }
     }

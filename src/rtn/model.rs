@@ -2,10 +2,12 @@
 //! `run_inference.py` does): the network runs on (t, t+1) and on (t+1, t), the forward
 //! pass giving the camera motion `cam1_from_cam0` (the refinement's initial pose) and
 //! frame t's rigidity, the backward pass frame t+1's rigidity. The full-resolution logits
-//! are bilinearly resampled to the input image size and stored as the rigid class's
-//! probability (softmax of the two logits) in 0-255, at least 128 exactly where the rigid
-//! logit is larger, so that [`crate::refine::is_rigid`] reads the network's own decision
-//! and the output stage can apply a calibrated one (`PoseConfig::output_rigid_from`).
+//! are bilinearly resampled to the input image size. Frame t's mask holds the rigid
+//! class's probability (softmax of the two logits) in 0-255, at least 128 exactly where
+//! the rigid logit is larger, so that [`crate::refine::is_rigid`] reads the network's own
+//! decision and the output stage can apply a calibrated one
+//! (`PoseConfig::output_rigid_from`); frame t+1's, which only the pose stage reads, holds
+//! the decision (255 rigid, 0 moving).
 //!
 //! Model files are safetensors holding every parameter under the released model's names
 //! plus `rtn.config` = `[width_multiplier, input_width, input_height]`.
@@ -23,6 +25,10 @@ use super::{RtnConfig, RtnError, RIGID_CLASS};
 use crate::camera::Se3;
 use crate::frame::{Mask, Plane, RgbdFrame};
 
+/// Largest side of the output pass's network input, pixels (far above any useful size;
+/// it keeps a typo from allocating gigabytes).
+pub const MAX_OUTPUT_SIDE: usize = 2048;
+
 /// Name of the configuration tensor in a model file.
 const CONFIG_TENSOR: &str = "rtn.config";
 
@@ -34,8 +40,14 @@ pub struct RtnOutput {
     /// Rigidity of frame t's pixels at its resolution: the rigid probability × 255
     /// (255 surely static, 0 surely moving; ≥ 128 where the network calls it rigid).
     pub rigidity0: Mask,
-    /// Rigidity of frame t+1's pixels (from the backward pass), graded the same way.
+    /// Rigidity of frame t+1's pixels (from the backward pass): 255 rigid, 0 moving. Only
+    /// the pose stage reads it, at the network's decision, so it is not graded.
     pub rigidity1: Mask,
+    /// Frame t's rigidity from one more forward pass at a larger network input
+    /// ([`RtnModel::with_output_size`]), graded the same way; `None` without that pass.
+    /// Sharper at object boundaries, it is meant for the output mask only: the pose stage
+    /// keeps `rigidity0`, the input size the network was trained at.
+    pub output_rigidity0: Option<Mask>,
 }
 
 /// A trained RTN ready for inference.
@@ -44,6 +56,8 @@ pub struct RtnModel {
     /// The CPU inference form of `net` (its parameters rearranged once); `None` when the
     /// network lives on a GPU, where candle runs it.
     engine: Option<InferenceEngine>,
+    /// Network input (width, height) of the extra forward pass for the output mask.
+    output_size: Option<(usize, usize)>,
 }
 
 impl RtnModel {
@@ -55,7 +69,34 @@ impl RtnModel {
         } else {
             None
         };
-        Ok(Self { net, engine })
+        Ok(Self {
+            net,
+            engine,
+            output_size: None,
+        })
+    }
+
+    /// Also runs the forward direction at a network input of `width × height` and
+    /// returns frame t's mask from it as [`RtnOutput::output_rigidity0`] (`None`: no
+    /// extra pass). The network is fully convolutional, so it runs at any size; at a
+    /// larger one than it was trained at its masks follow object boundaries more closely
+    /// (models/README.md), its pose less well, which is why the pose keeps the
+    /// trained size.
+    pub fn with_output_size(mut self, size: Option<(usize, usize)>) -> Result<Self, RtnError> {
+        if let Some((w, h)) = size {
+            if !(1..=MAX_OUTPUT_SIDE).contains(&w) || !(1..=MAX_OUTPUT_SIDE).contains(&h) {
+                return Err(RtnError::InvalidInput(format!(
+                    "output pass size {w}×{h}: each side must be 1-{MAX_OUTPUT_SIDE} pixels"
+                )));
+            }
+        }
+        self.output_size = size;
+        Ok(self)
+    }
+
+    /// The input size of the extra forward pass for the output mask, if any.
+    pub fn output_size(&self) -> Option<(usize, usize)> {
+        self.output_size
     }
 
     /// The network.
@@ -154,11 +195,44 @@ impl RtnModel {
         };
         let cam1_from_cam0 = pose_from_vector(&pose.map(|v| v as f64));
         let plane = nw * nh;
+        let grade = GradeTable::new();
+        let output_rigidity0 = match self.output_size {
+            Some((ow, oh)) => {
+                let margin = self.forward_margin(frame0, frame1, ow, oh)?;
+                let grade = GradeTable::new();
+                Some(resample_mask(&margin, ow, oh, w, h, |v| grade.of(v)))
+            }
+            None => None,
+        };
         Ok(RtnOutput {
             cam1_from_cam0,
-            rigidity0: resample_mask(&margin[..plane], nw, nh, w, h),
-            rigidity1: resample_mask(&margin[plane..2 * plane], nw, nh, w, h),
+            rigidity0: resample_mask(&margin[..plane], nw, nh, w, h, |v| grade.of(v)),
+            rigidity1: resample_mask(&margin[plane..2 * plane], nw, nh, w, h, decided),
+            output_rigidity0,
         })
+    }
+
+    /// The rigidity margin of the forward direction (t → t+1) at a network input of
+    /// `nw × nh`.
+    fn forward_margin(
+        &self,
+        frame0: &RgbdFrame,
+        frame1: &RgbdFrame,
+        nw: usize,
+        nh: usize,
+    ) -> Result<Vec<f32>, RtnError> {
+        let e0 = encode_frame(&frame0.color, &frame0.depth_m, &frame0.intrinsics, nw, nh)?;
+        let e1 = encode_frame(&frame1.color, &frame1.depth_m, &frame1.intrinsics, nw, nh)?;
+        match &self.engine {
+            Some(engine) => Ok(engine
+                .run(&[e0.data.as_slice(), &e1.data].concat(), nw, nh)?
+                .margin),
+            None => {
+                let input = stack_pairs(&[(&e0, &e1)])?.to_device(&self.net.device())?;
+                let (_, logits) = self.net.forward(&input, false)?;
+                rigid_margin(logits.first())
+            }
+        }
     }
 }
 
@@ -176,17 +250,28 @@ impl RtnModel {
         let Some(&[tx, ty, tz, a, b, g]) = pose.first().and_then(|v| v.get(..6)) else {
             return Err(RtnError::InvalidModel("pose output is not 6 values".into()));
         };
-        let full = logits
-            .first()
-            .ok_or_else(|| RtnError::InvalidModel("no rigidity output".into()))?;
-        let margin = (full.narrow(1, RIGID_CLASS, 1)? - full.narrow(1, 1 - RIGID_CLASS, 1)?)?;
-        Ok(([tx, ty, tz, a, b, g], margin.flatten_all()?.to_vec1()?))
+        Ok(([tx, ty, tz, a, b, g], rigid_margin(logits.first())?))
     }
 }
 
+/// The rigid-minus-moving margin of the full-resolution logits `[B, 2, h, w]`, flattened.
+fn rigid_margin(full: Option<&Tensor>) -> Result<Vec<f32>, RtnError> {
+    let full = full.ok_or_else(|| RtnError::InvalidModel("no rigidity output".into()))?;
+    let margin = (full.narrow(1, RIGID_CLASS, 1)? - full.narrow(1, 1 - RIGID_CLASS, 1)?)?;
+    Ok(margin.flatten_all()?.to_vec1()?)
+}
+
 /// A `nw × nh` logit margin (rigid minus moving) bilinearly resampled to `w × h`
-/// (pixel-centre convention) as the graded mask of [`RtnOutput`].
-fn resample_mask(margin: &[f32], nw: usize, nh: usize, w: usize, h: usize) -> Mask {
+/// (pixel-centre convention), each value made a mask value by `to_mask` (graded, or
+/// [`decided`]).
+fn resample_mask(
+    margin: &[f32],
+    nw: usize,
+    nh: usize,
+    w: usize,
+    h: usize,
+    to_mask: impl Fn(f32) -> u8,
+) -> Mask {
     // Source coordinate of an output pixel centre: (lower index, upper index, weight).
     let taps = |n_out: usize, n_in: usize| -> Vec<(usize, usize, f32)> {
         let s = n_in as f64 / n_out as f64;
@@ -208,10 +293,54 @@ fn resample_mask(margin: &[f32], nw: usize, nh: usize, w: usize, h: usize) -> Ma
         for (o, &(x0, x1, ax)) in out.data[y * w..(y + 1) * w].iter_mut().zip(&cols) {
             let v = (1.0 - ay) * ((1.0 - ax) * r0[x0] + ax * r0[x1])
                 + ay * ((1.0 - ax) * r1[x0] + ax * r1[x1]);
-            *o = graded_rigidity(v);
+            *o = to_mask(v);
         }
     }
     out
+}
+
+/// The network's decision alone: 255 where the rigid logit is larger, else 0.
+fn decided(margin: f32) -> u8 {
+    if margin > 0.0 {
+        255
+    } else {
+        0
+    }
+}
+
+/// Margins beyond ±this grade as 0 or 255 (σ(8) × 255 = 254.9).
+const GRADE_RANGE: f32 = 8.0;
+/// Table steps per unit of margin: half a step moves σ × 255 by at most 0.5.
+const GRADE_STEPS: f32 = 64.0;
+
+/// [`graded_rigidity`] tabulated over `[-GRADE_RANGE, GRADE_RANGE]`: a full-resolution
+/// mask is hundreds of thousands of pixels: at 640 × 480 an `exp` for each took 10-19 ms
+/// a pair on the 2-core box, the table 4 ms.
+struct GradeTable(Vec<u8>);
+
+impl GradeTable {
+    fn new() -> Self {
+        let n = (2.0 * GRADE_RANGE * GRADE_STEPS) as usize + 1;
+        Self(
+            (0..n)
+                .map(|i| graded_rigidity(i as f32 / GRADE_STEPS - GRADE_RANGE))
+                .collect(),
+        )
+    }
+
+    /// [`graded_rigidity`] of the nearest tabulated margin, on the decision's side of
+    /// 128 (a NaN margin is moving, as there).
+    fn of(&self, margin: f32) -> u8 {
+        // Rounded by + 0.5 (the index is never negative; `round` is a library call). NaN
+        // casts to 0, the most certain "moving".
+        let i = (margin.clamp(-GRADE_RANGE, GRADE_RANGE) + GRADE_RANGE) * GRADE_STEPS + 0.5;
+        let q = self.0[(i as usize).min(self.0.len() - 1)];
+        if margin > 0.0 {
+            q.max(crate::refine::RIGID_FROM)
+        } else {
+            q.min(crate::refine::RIGID_FROM - 1)
+        }
+    }
 }
 
 /// The rigid probability `σ(margin)` of a two-class logit margin in 0-255, kept on the
@@ -283,6 +412,45 @@ mod tests {
     }
 
     #[test]
+    fn the_output_pass_is_the_forward_pass_at_another_size() {
+        // Proves what the extra pass is: at the network's own input size it gives frame
+        // t's mask exactly (same encoding, same network), at another size a mask at the
+        // input's resolution; the pose and the pose stage's masks never change with it.
+        let cfg = RtnConfig {
+            width_multiplier: 0.125,
+            input_width: 64,
+            input_height: 64,
+        };
+        let plain = RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap();
+        let (f0, f1) = (frame(50, 37, 10), frame(50, 37, 200));
+        let base = plain.infer(&f0, &f1).unwrap();
+        assert_eq!(base.output_rigidity0, None);
+        let same = RtnModel::new(Rtn::new(cfg, 9).unwrap())
+            .unwrap()
+            .with_output_size(Some((64, 64)))
+            .unwrap()
+            .infer(&f0, &f1)
+            .unwrap();
+        assert_eq!(same.output_rigidity0.as_ref(), Some(&base.rigidity0));
+        let larger = RtnModel::new(Rtn::new(cfg, 9).unwrap())
+            .unwrap()
+            .with_output_size(Some((96, 80)))
+            .unwrap();
+        assert_eq!(larger.output_size(), Some((96, 80)));
+        let out = larger.infer(&f0, &f1).unwrap();
+        assert_eq!(
+            (out.cam1_from_cam0, &out.rigidity0, &out.rigidity1),
+            (base.cam1_from_cam0, &base.rigidity0, &base.rigidity1)
+        );
+        let mask = out.output_rigidity0.unwrap();
+        assert_eq!((mask.width, mask.height), (50, 37));
+        for bad in [(0, 64), (64, 0), (MAX_OUTPUT_SIDE + 1, 64)] {
+            let model = RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap();
+            assert!(model.with_output_size(Some(bad)).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
     fn resampled_mask_follows_the_margin_sign() {
         // Proves the map back to input resolution: a left-negative / right-positive
         // margin gives a mask that is moving on the left half and rigid on the right,
@@ -291,9 +459,14 @@ mod tests {
         let margin: Vec<f32> = (0..4 * 2)
             .map(|i| if i % 4 < 2 { -8.0 } else { 8.0 })
             .collect();
-        let m = resample_mask(&margin, 4, 2, 8, 4);
+        let grade = GradeTable::new();
+        let m = resample_mask(&margin, 4, 2, 8, 4, |v| grade.of(v));
         for y in 0..4 {
             assert_eq!(m.row(y), &[0, 0, 0, 5, 250, 255, 255, 255]);
+        }
+        let m = resample_mask(&margin, 4, 2, 8, 4, decided);
+        for y in 0..4 {
+            assert_eq!(m.row(y), &[0, 0, 0, 0, 255, 255, 255, 255]);
         }
     }
 
@@ -308,5 +481,18 @@ mod tests {
         assert_eq!(graded_rigidity(-1e-4), crate::refine::RIGID_FROM - 1);
         assert_eq!(graded_rigidity(0.0), crate::refine::RIGID_FROM - 1);
         assert_eq!((graded_rigidity(30.0), graded_rigidity(-30.0)), (255, 0));
+        // The table the masks use: within one level of the exact grade everywhere, on the
+        // same side of 128, and 0 for a NaN margin.
+        let table = GradeTable::new();
+        for i in -12_000..=12_000 {
+            let m = i as f32 / 1000.0;
+            let (exact, tabulated) = (graded_rigidity(m), table.of(m));
+            assert!(
+                exact.abs_diff(tabulated) <= 1,
+                "{m}: {exact} vs {tabulated}"
+            );
+            assert_eq!(exact >= 128, tabulated >= 128, "{m}");
+        }
+        assert_eq!((table.of(f32::NAN), graded_rigidity(f32::NAN)), (0, 0));
     }
 }
