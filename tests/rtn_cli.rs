@@ -3,6 +3,22 @@
 
 mod common;
 use common::*;
+use std::path::Path;
+
+/// `process LOG EXTRA` into `DIR/NAME.mcap`, then `eval --json` of it against the log.
+fn process_and_eval(dir: &Path, log: &Path, extra: &[&str], name: &str) -> serde_json::Value {
+    let out = dir.join(format!("{name}.mcap"));
+    process_ok(log, &out, extra);
+    let run = rigidflow(&[
+        "eval",
+        out.to_str().unwrap(),
+        "--gt",
+        log.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    serde_json::from_str(&run.stdout).expect("eval --json")
+}
 
 /// A two-step training run writes a loadable model; process uses it (RTN rigidity and
 /// pose initialisation) and writes every pair.
@@ -102,18 +118,7 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
     ]);
     assert_eq!(run.code, 0, "{}", run.stderr);
     let iou = |extra: &[&str], name: &str| -> f64 {
-        let out = dir.path().join(format!("{name}.mcap"));
-        process_ok(&log, &out, extra);
-        let run = rigidflow(&[
-            "eval",
-            out.to_str().unwrap(),
-            "--gt",
-            log.to_str().unwrap(),
-            "--json",
-        ]);
-        assert_eq!(run.code, 0, "{}", run.stderr);
-        let report: serde_json::Value = serde_json::from_str(&run.stdout).unwrap();
-        report["groups"]
+        process_and_eval(dir.path(), &log, extra, name)["groups"]
             .as_array()
             .unwrap()
             .iter()
@@ -140,22 +145,9 @@ fn the_output_pass_sharpens_the_mask_and_keeps_the_pose() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("high.mcap");
     synth_ok(&log, ("high", "202", "6"), ("320", "240"), &[]);
-    let report = |extra: &[&str], name: &str| -> serde_json::Value {
-        let out = dir.path().join(format!("{name}.mcap"));
-        process_ok(&log, &out, extra);
-        let run = rigidflow(&[
-            "eval",
-            out.to_str().unwrap(),
-            "--gt",
-            log.to_str().unwrap(),
-            "--json",
-        ]);
-        assert_eq!(run.code, 0, "{}", run.stderr);
-        serde_json::from_str(&run.stdout).unwrap()
-    };
     let (plain, sharp) = (
-        report(&[], "plain"),
-        report(&["--rtn-output-size", "256x192"], "sharp"),
+        process_and_eval(dir.path(), &log, &[], "plain"),
+        process_and_eval(dir.path(), &log, &["--rtn-output-size", "256x192"], "sharp"),
     );
     let pairs = |r: &serde_json::Value| r["pairs"].as_array().unwrap().clone();
     let mean_iou = |r: &serde_json::Value| {
