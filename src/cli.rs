@@ -426,7 +426,7 @@ pub struct PipelineArgs {
     #[arg(long, value_name = "P", default_value_t = 0.35, value_parser = parse_probability)]
     pub rigid_probability: f64,
     /// Draw the output mask from one more RTN pass, frame t → t+1 at this network input
-    /// size (e.g. 256x192; the model's own is 128x96): masks that follow the moving
+    /// size (e.g. 256x192; the shipped model's own is 128x96): masks that follow the moving
     /// objects more closely and find small ones (mean IoU on held-out synth logs: high
     /// 0.72 → 0.76, mid 0.71 → 0.77, low 0.51 → 0.66), for about 40 % more CPU per pair
     /// at 256x192. The camera motion does not change: it keeps the model's size.
