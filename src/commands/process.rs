@@ -483,7 +483,7 @@ pub fn rigidity_stage(
     args: &PipelineArgs,
     reader: Option<&LogReader>,
 ) -> anyhow::Result<RigidityStage> {
-    args.check().map_err(anyhow::Error::msg)?;
+    // `--rtn-output-size` with another source is refused in main (PipelineArgs::check).
     let source = match (args.rigidity, reader) {
         (RigidityArg::Rtn, _) => RigiditySource::Rtn(Box::new(
             load_model(args.model.as_deref())?

@@ -265,14 +265,16 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // mask the checked refinement used; or, where the mask was dropped (it left too few
     // static points) and the pose came from every pixel, from all rigid, as that pose
     // assumed, instead of the mask the pose refuted.
-    let check_from = match (inputs.rigidity0, &checked, rigidity_dropped, &result) {
-        (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(
-            inputs.output_rigidity0.unwrap_or(mask0),
-        )),
+    // The network's frame-t mask for the output: the larger pass's where there is one.
+    let output_mask0 = inputs
+        .rigidity0
+        .map(|mask0| inputs.output_rigidity0.unwrap_or(mask0));
+    let check_from = match (output_mask0, &checked, rigidity_dropped, &result) {
+        (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(mask0)),
         (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid())),
         _ => None,
     };
-    let mut rigidity = match (check_from, cfg.verify, inputs.rigidity0) {
+    let mut rigidity = match (check_from, cfg.verify, output_mask0) {
         (Some(start), Some(verify), _) => verify_rigidity(
             &start,
             inputs.forward_flow,
@@ -281,7 +283,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             verify.moving_above_px,
             result.as_ref().ok().map(|r| &r.occlusion),
         ),
-        (_, _, Some(mask0)) => inputs.output_rigidity0.unwrap_or(mask0).clone(),
+        (_, _, Some(mask0)) => mask0.clone(),
         (_, _, None) => all_rigid(),
     };
     // The output is binary: the check set what the geometry decides, the rest is the

@@ -58,6 +58,8 @@ pub struct RtnModel {
     engine: Option<InferenceEngine>,
     /// Network input (width, height) of the extra forward pass for the output mask.
     output_size: Option<(usize, usize)>,
+    /// The grading of frame t's masks, tabulated once.
+    grade: GradeTable,
 }
 
 impl RtnModel {
@@ -73,6 +75,7 @@ impl RtnModel {
             net,
             engine,
             output_size: None,
+            grade: GradeTable::new(),
         })
     }
 
@@ -195,18 +198,17 @@ impl RtnModel {
         };
         let cam1_from_cam0 = pose_from_vector(&pose.map(|v| v as f64));
         let plane = nw * nh;
-        let grade = GradeTable::new();
+        let grade = |v| self.grade.of(v);
         let output_rigidity0 = match self.output_size {
             Some((ow, oh)) => {
                 let margin = self.forward_margin(frame0, frame1, ow, oh)?;
-                let grade = GradeTable::new();
-                Some(resample_mask(&margin, ow, oh, w, h, |v| grade.of(v)))
+                Some(resample_mask(&margin, ow, oh, w, h, grade))
             }
             None => None,
         };
         Ok(RtnOutput {
             cam1_from_cam0,
-            rigidity0: resample_mask(&margin[..plane], nw, nh, w, h, |v| grade.of(v)),
+            rigidity0: resample_mask(&margin[..plane], nw, nh, w, h, grade),
             rigidity1: resample_mask(&margin[plane..2 * plane], nw, nh, w, h, decided),
             output_rigidity0,
         })
@@ -334,12 +336,7 @@ impl GradeTable {
         // Rounded by + 0.5 (the index is never negative; `round` is a library call). NaN
         // casts to 0, the most certain "moving".
         let i = (margin.clamp(-GRADE_RANGE, GRADE_RANGE) + GRADE_RANGE) * GRADE_STEPS + 0.5;
-        let q = self.0[(i as usize).min(self.0.len() - 1)];
-        if margin > 0.0 {
-            q.max(crate::refine::RIGID_FROM)
-        } else {
-            q.min(crate::refine::RIGID_FROM - 1)
-        }
+        on_decided_side(margin, self.0[(i as usize).min(self.0.len() - 1)])
     }
 }
 
@@ -347,11 +344,15 @@ impl GradeTable {
 /// side of 128 that the margin's sign decides (the rounding must not flip a decision).
 fn graded_rigidity(margin: f32) -> u8 {
     let p = 1.0 / (1.0 + (-margin).exp());
-    let q = (p * 255.0).round().clamp(0.0, 255.0) as u8;
+    on_decided_side(margin, (p * 255.0).round().clamp(0.0, 255.0) as u8)
+}
+
+/// `grade` moved, if need be, to the side of 128 that the margin's sign decides.
+fn on_decided_side(margin: f32, grade: u8) -> u8 {
     if margin > 0.0 {
-        q.max(crate::refine::RIGID_FROM)
+        grade.max(crate::refine::RIGID_FROM)
     } else {
-        q.min(crate::refine::RIGID_FROM - 1)
+        grade.min(crate::refine::RIGID_FROM - 1)
     }
 }
 
