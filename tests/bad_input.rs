@@ -144,14 +144,7 @@ fn unknown_encoding_names_topic_message_and_encoding() {
     }
     w.finish().unwrap();
     let out = dir.path().join("out.mcap");
-    let run = rigidflow(&[
-        "process",
-        log.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--color-topic",
-        "/cam/color",
-    ]);
+    let run = process_run(&log, &out, &["--color-topic", "/cam/color"]);
     assert_eq!(run.code, 3, "{}", run.stderr);
     assert!(
         run.stderr.contains(

@@ -192,14 +192,7 @@ fn oracle_mode_without_ground_truth_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.mcap");
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/tum_fr1_160x120.mcap");
-    let run = rigidflow(&[
-        "process",
-        sample.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--flow",
-        "gt",
-    ]);
+    let run = process_run(&sample, &out, &["--flow", "gt"]);
     assert_eq!(run.code, 1);
     assert!(
         run.stderr.contains("no ground truth on /gt/optical_flow"),

@@ -78,16 +78,11 @@ fn train_then_process_with_the_model() {
     process_ok(&log, &out, &["--flow", "gt", "--rigidity", "rtn"]);
     let bad = dir.path().join("bad.safetensors");
     std::fs::write(&bad, b"not a model").unwrap();
-    let run = rigidflow(&[
-        "process",
-        log.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--rigidity",
-        "rtn",
-        "--model",
-        bad.to_str().unwrap(),
-    ]);
+    let run = process_run(
+        &log,
+        &out,
+        &["--rigidity", "rtn", "--model", bad.to_str().unwrap()],
+    );
     assert_eq!(run.code, 1);
     assert!(run.stderr.contains("bad.safetensors"), "{}", run.stderr);
 }
@@ -166,16 +161,11 @@ fn the_output_pass_sharpens_the_mask_and_keeps_the_pose() {
     let (before, after) = (mean_iou(&plain), mean_iou(&sharp));
     assert!(after > before + 0.02, "mean IoU {before:.3} → {after:.3}");
     let out = dir.path().join("bad.mcap");
-    let run = rigidflow(&[
-        "process",
-        log.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--rigidity",
-        "none",
-        "--rtn-output-size",
-        "256x192",
-    ]);
+    let run = process_run(
+        &log,
+        &out,
+        &["--rigidity", "none", "--rtn-output-size", "256x192"],
+    );
     assert_eq!(run.code, 2, "{}", run.stderr);
     assert!(
         run.stderr.contains("needs --rigidity rtn"),

@@ -375,6 +375,16 @@ mod tests {
     use super::*;
     use crate::frame::Plane;
 
+    /// The first pair of a small synthetic `mid` sequence (96 × 72, seed 3): its steps
+    /// (ground truth) and its two frames.
+    fn mid_synth_pair() -> (Vec<crate::synth::SynthStep>, RgbdFrame, RgbdFrame) {
+        use crate::synth::{SynthConfig, SynthPreset, SynthSequence};
+        let cfg = SynthConfig::new(SynthPreset::Mid, 3, 2).with_size(96, 72);
+        let steps: Vec<_> = SynthSequence::new(&cfg).unwrap().iter().collect();
+        let (f0, f1) = (steps[0].frame.to_rgbd(), steps[1].frame.to_rgbd());
+        (steps, f0, f1)
+    }
+
     /// A mask that calls every pixel moving is dropped (too few static points) and the
     /// pose comes from all pixels; the output rigidity is then the check of an all-rigid
     /// start against that pose, not the refuted mask: on a synth pair with exact flow it
@@ -382,11 +392,8 @@ mod tests {
     /// static ones).
     #[test]
     fn a_dropped_mask_gives_way_to_the_check_against_the_final_motion() {
-        use crate::synth::{SynthConfig, SynthPreset, SynthSequence};
-        let cfg = SynthConfig::new(SynthPreset::Mid, 3, 2).with_size(96, 72);
-        let steps: Vec<_> = SynthSequence::new(&cfg).unwrap().iter().collect();
+        let (steps, f0, f1) = mid_synth_pair();
         let gt = steps[0].pair.as_ref().unwrap();
-        let (f0, f1) = (steps[0].frame.to_rgbd(), steps[1].frame.to_rgbd());
         let all_moving = Mask::filled(96, 72, 0);
         let inputs = PairInputs {
             frame0: &f0,
@@ -435,11 +442,8 @@ mod tests {
     /// camera motion is the same either way, and the output holds only 0 and 255.
     #[test]
     fn the_output_threshold_moves_the_mask_and_not_the_pose() {
-        use crate::synth::{SynthConfig, SynthPreset, SynthSequence};
-        let cfg = SynthConfig::new(SynthPreset::Mid, 3, 2).with_size(96, 72);
-        let steps: Vec<_> = SynthSequence::new(&cfg).unwrap().iter().collect();
+        let (steps, f0, f1) = mid_synth_pair();
         let gt = steps[0].pair.as_ref().unwrap();
-        let (f0, f1) = (steps[0].frame.to_rgbd(), steps[1].frame.to_rgbd());
         let truth = &steps[0].frame.rigidity;
         let mut graded = truth.clone();
         for v in &mut graded.data {

@@ -361,6 +361,16 @@ mod tests {
     use super::*;
     use crate::camera::Intrinsics;
 
+    /// A tiny untrained network (× 0.125 at 64 × 64, seed 9): fast, and deterministic.
+    fn tiny_model() -> RtnModel {
+        let cfg = RtnConfig {
+            width_multiplier: 0.125,
+            input_width: 64,
+            input_height: 64,
+        };
+        RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap()
+    }
+
     fn frame(w: usize, h: usize, shade: u8) -> RgbdFrame {
         let mut color = Plane::filled(w, h, [shade, 100, 50]);
         let mut depth = Plane::filled(w, h, 2.0f32);
@@ -383,12 +393,7 @@ mod tests {
     fn save_then_load_gives_identical_outputs_at_input_resolution() {
         // Proves the file keeps every parameter and the shape (bit-identical outputs),
         // and that masks come back at the input's own (non-multiple-of-32) size.
-        let cfg = RtnConfig {
-            width_multiplier: 0.125,
-            input_width: 64,
-            input_height: 64,
-        };
-        let model = RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap();
+        let model = tiny_model();
         let dir = std::env::temp_dir().join(format!("rtn-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("m.safetensors");
@@ -417,26 +422,17 @@ mod tests {
         // Proves what the extra pass is: at the network's own input size it gives frame
         // t's mask exactly (same encoding, same network), at another size a mask at the
         // input's resolution; the pose and the pose stage's masks never change with it.
-        let cfg = RtnConfig {
-            width_multiplier: 0.125,
-            input_width: 64,
-            input_height: 64,
-        };
-        let plain = RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap();
+        let plain = tiny_model();
         let (f0, f1) = (frame(50, 37, 10), frame(50, 37, 200));
         let base = plain.infer(&f0, &f1).unwrap();
         assert_eq!(base.output_rigidity0, None);
-        let same = RtnModel::new(Rtn::new(cfg, 9).unwrap())
-            .unwrap()
+        let same = tiny_model()
             .with_output_size(Some((64, 64)))
             .unwrap()
             .infer(&f0, &f1)
             .unwrap();
         assert_eq!(same.output_rigidity0.as_ref(), Some(&base.rigidity0));
-        let larger = RtnModel::new(Rtn::new(cfg, 9).unwrap())
-            .unwrap()
-            .with_output_size(Some((96, 80)))
-            .unwrap();
+        let larger = tiny_model().with_output_size(Some((96, 80))).unwrap();
         assert_eq!(larger.output_size(), Some((96, 80)));
         let out = larger.infer(&f0, &f1).unwrap();
         assert_eq!(
@@ -446,7 +442,7 @@ mod tests {
         let mask = out.output_rigidity0.unwrap();
         assert_eq!((mask.width, mask.height), (50, 37));
         for bad in [(0, 64), (64, 0), (MAX_OUTPUT_SIDE + 1, 64)] {
-            let model = RtnModel::new(Rtn::new(cfg, 9).unwrap()).unwrap();
+            let model = tiny_model();
             assert!(model.with_output_size(Some(bad)).is_err(), "{bad:?}");
         }
     }

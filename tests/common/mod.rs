@@ -109,15 +109,20 @@ pub fn import_ok(format: &str, dataset: &str, out: &Path, extra: &[&str]) -> Run
     run
 }
 
-/// Runs `rigidflow process INPUT -o OUT EXTRA...` and fails the test unless it succeeds.
-pub fn process_ok(input: &Path, out: &Path, extra: &[&str]) -> Run {
+/// Runs `rigidflow process INPUT -o OUT EXTRA...`, whatever its exit code.
+pub fn process_run(input: &Path, out: &Path, extra: &[&str]) -> Run {
     let args = [
         "process",
         input.to_str().unwrap(),
         "-o",
         out.to_str().unwrap(),
     ];
-    let run = rigidflow(&[&args[..], extra].concat());
+    rigidflow(&[&args[..], extra].concat())
+}
+
+/// Runs `rigidflow process INPUT -o OUT EXTRA...` and fails the test unless it succeeds.
+pub fn process_ok(input: &Path, out: &Path, extra: &[&str]) -> Run {
+    let run = process_run(input, out, extra);
     assert_eq!(run.code, 0, "process {}: {}", input.display(), run.stderr);
     run
 }
