@@ -10,18 +10,6 @@ fn synth(out: &Path, preset: &str, seed: &str) {
     synth_ok(out, (preset, seed, "5"), ("160", "120"), &[]);
 }
 
-fn eval(out: &Path, gt: &Path) -> serde_json::Value {
-    let run = rigidflow(&[
-        "eval",
-        out.to_str().unwrap(),
-        "--gt",
-        gt.to_str().unwrap(),
-        "--json",
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
-    serde_json::from_str(&run.stdout).expect("eval --json")
-}
-
 fn all(report: &serde_json::Value) -> &serde_json::Value {
     report["groups"]
         .as_array()

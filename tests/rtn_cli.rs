@@ -9,15 +9,7 @@ use std::path::Path;
 fn process_and_eval(dir: &Path, log: &Path, extra: &[&str], name: &str) -> serde_json::Value {
     let out = dir.join(format!("{name}.mcap"));
     process_ok(log, &out, extra);
-    let run = rigidflow(&[
-        "eval",
-        out.to_str().unwrap(),
-        "--gt",
-        log.to_str().unwrap(),
-        "--json",
-    ]);
-    assert_eq!(run.code, 0, "{}", run.stderr);
-    serde_json::from_str(&run.stdout).expect("eval --json")
+    eval(&out, log)
 }
 
 /// A two-step training run writes a loadable model; process uses it (RTN rigidity and

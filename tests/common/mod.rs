@@ -109,6 +109,19 @@ pub fn import_ok(format: &str, dataset: &str, out: &Path, extra: &[&str]) -> Run
     run
 }
 
+/// `rigidflow eval OUT --gt GT --json`, parsed; fails the test unless it succeeds.
+pub fn eval(out: &Path, gt: &Path) -> serde_json::Value {
+    let run = rigidflow(&[
+        "eval",
+        out.to_str().unwrap(),
+        "--gt",
+        gt.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    serde_json::from_str(&run.stdout).expect("eval --json")
+}
+
 /// Runs `rigidflow process INPUT -o OUT EXTRA...`, whatever its exit code.
 pub fn process_run(input: &Path, out: &Path, extra: &[&str]) -> Run {
     let args = [
