@@ -22,6 +22,7 @@
 //!
 //! The result is the camera motion C1: frame-t camera coordinates → frame-(t+1).
 
+pub mod depth_guide;
 pub mod direct;
 pub mod gauss_newton;
 mod masks;

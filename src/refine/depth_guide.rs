@@ -1,0 +1,590 @@
+//! Depth-guided clean-up of the output rigidity mask, with the guided filter of He, Sun
+//! and Tang ("Guided Image Filtering", ECCV 2010). Not in Lv et al.: it sharpens the
+//! mask the refinement stage (section 4.2) hands out.
+//!
+//! The RTN decodes its mask at its own input size (128 × 96 for the shipped model) and has
+//! no skip connections (section 4.1), so its boundaries lag the objects by a few network
+//! pixels. At 320 × 240 these halos hold most of the static pixels it calls moving
+//! (models/README.md). Rigidity changes where an object ends, and in an RGB-D frame an
+//! object mostly ends at a depth discontinuity. The filter makes the mask, window by
+//! window, an affine function of inverse depth, so a mask edge moves to the depth edge
+//! that explains it and a blurred blob fills the depth segment it mostly covers.
+//!
+//! For a guide `I` (inverse depth, 1/m) and an input `p` (1 = rigid), with window means
+//! `mean(·)` over a `(2r+1)²` square (the image's border pixels repeated outwards):
+//! - `a = (mean(I p) − mean(I) mean(p)) / (var(I) + ε)` and `b = mean(p) − a mean(I)`;
+//! - `q = mean(a) I + mean(b)`.
+//!
+//! The passes repeat this on `q` clipped to [0, 1]. The mask is `q ≥ ½`, except that a
+//! moving region too small for the window to judge stays as it was. The statistics are
+//! computed at a reduced resolution (He and Sun's fast guided filter), `q` at full
+//! resolution.
+
+use crate::frame::{DepthImage, Mask};
+
+use super::is_rigid;
+
+/// Settings of the depth-guided mask clean-up.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DepthGuideConfig {
+    /// Window radius as a fraction of the image's larger side. The halo to be fixed is a
+    /// few network pixels, so it scales with the image (0.15 × 320 = 48 px).
+    pub radius_fraction: f32,
+    /// Regulariser ε, (1/m)². Far below the inverse-depth variance of a window split
+    /// between an object and what is behind it (1 m and 4 m, half each: 0.14), so depth
+    /// edges decide; it only steadies windows of nearly constant depth.
+    pub eps_per_m2: f64,
+    /// Filter passes (each on the clipped result of the last).
+    pub passes: usize,
+    /// Moving regions (4-connected) smaller than this fraction of the filter's window
+    /// area stay as they are. The affine model of a window fits its majority, so a small
+    /// mover in the middle of the window's depth range would be handed to the rigid
+    /// scene around it (on `low`, with movers of 2-3 % of the image, every one was).
+    pub keep_regions_below_window_fraction: f64,
+}
+
+impl Default for DepthGuideConfig {
+    /// The measured settings (models/README.md, "Depth-guided output mask").
+    fn default() -> Self {
+        Self {
+            radius_fraction: 0.15,
+            eps_per_m2: 3e-4,
+            passes: 2,
+            keep_regions_below_window_fraction: 1.0 / 3.0,
+        }
+    }
+}
+
+impl DepthGuideConfig {
+    /// The window radius in pixels for a `width × height` image (at least 1).
+    pub fn radius_px(&self, width: usize, height: usize) -> usize {
+        let side = width.max(height) as f32;
+        ((self.radius_fraction * side).round() as usize).max(1)
+    }
+
+    /// The subsampling of the fast guided filter for a `width × height` image: the
+    /// coefficients are computed with the larger side at about [`Self::WORKING_SIDE_PX`].
+    pub fn subsampling(&self, width: usize, height: usize) -> usize {
+        (width.max(height) / Self::WORKING_SIDE_PX).max(1)
+    }
+
+    /// The larger side of the image the coefficients are computed on, px. At 0.15 of it
+    /// the window radius is 24 working pixels, so the subsampling costs no accuracy
+    /// that matters, and the cost no longer grows with the square of the input size.
+    pub const WORKING_SIDE_PX: usize = 160;
+
+    /// The area under which a moving region is kept as it is, px.
+    pub fn keep_regions_below_px(&self, width: usize, height: usize) -> usize {
+        let side = 2 * self.radius_px(width, height) + 1;
+        (self.keep_regions_below_window_fraction * (side * side) as f64) as usize
+    }
+}
+
+/// Means over `(2r+1)²` windows of a `width × height` image whose border pixels repeat
+/// outwards (scipy's `mode="nearest"`). Clipping the windows to the image instead was
+/// worse at the radii used here: at the border a clipped window's mean is mostly
+/// pixels up to 2r away. Separable running sums: O(1) per pixel whatever the radius.
+struct BoxMean {
+    width: usize,
+    height: usize,
+    radius: usize,
+    /// The horizontal pass's window sums, row-major.
+    rows: Vec<f64>,
+    /// `(height + 1) × width` column prefix sums of `rows`.
+    columns: Vec<f64>,
+}
+
+impl BoxMean {
+    fn new(width: usize, height: usize, radius: usize) -> Self {
+        Self {
+            width,
+            height,
+            radius,
+            rows: vec![0.0; width * height],
+            columns: vec![0.0; width * (height + 1)],
+        }
+    }
+
+    /// The window range `[lo, hi)` of position `i` in `0..n` and how many copies of the
+    /// first and of the last value pad it to `2r + 1`.
+    #[inline]
+    fn span(i: usize, n: usize, r: usize) -> (usize, usize, usize, usize) {
+        let lo = i.saturating_sub(r);
+        let hi = (i + r + 1).min(n);
+        (lo, hi, r.saturating_sub(i), (i + r + 1).saturating_sub(n))
+    }
+
+    /// The window means of `values` (`width × height`, row-major).
+    fn mean(&mut self, values: &[f64]) -> Vec<f64> {
+        let (w, h, r) = (self.width, self.height, self.radius);
+        let mut prefix = vec![0.0; w + 1];
+        for y in 0..h {
+            let row = &values[y * w..(y + 1) * w];
+            for x in 0..w {
+                prefix[x + 1] = prefix[x] + row[x];
+            }
+            for x in 0..w {
+                let (lo, hi, before, after) = Self::span(x, w, r);
+                self.rows[y * w + x] =
+                    prefix[hi] - prefix[lo] + before as f64 * row[0] + after as f64 * row[w - 1];
+            }
+        }
+        for y in 0..h {
+            for x in 0..w {
+                self.columns[(y + 1) * w + x] = self.columns[y * w + x] + self.rows[y * w + x];
+            }
+        }
+        let count = ((2 * r + 1) * (2 * r + 1)) as f64;
+        let mut out = Vec::with_capacity(w * h);
+        for y in 0..h {
+            let (lo, hi, before, after) = Self::span(y, h, r);
+            for x in 0..w {
+                let sum = self.columns[hi * w + x] - self.columns[lo * w + x]
+                    + before as f64 * self.rows[x]
+                    + after as f64 * self.rows[(h - 1) * w + x];
+                out.push(sum / count);
+            }
+        }
+        out
+    }
+}
+
+/// Block means of a `width × height` image over `factor × factor` blocks (the last row
+/// and column of blocks averaged over the pixels they hold): `(values, w', h')`.
+fn downsample(
+    values: &[f32],
+    width: usize,
+    height: usize,
+    factor: usize,
+) -> (Vec<f64>, usize, usize) {
+    if factor == 1 {
+        return (
+            values.iter().map(|&v| f64::from(v)).collect(),
+            width,
+            height,
+        );
+    }
+    let (lw, lh) = (width.div_ceil(factor), height.div_ceil(factor));
+    let mut means = vec![0.0; lw * lh];
+    for by in 0..lh {
+        let rows = by * factor..((by + 1) * factor).min(height);
+        let block_h = rows.len();
+        let out = &mut means[by * lw..(by + 1) * lw];
+        for y in rows {
+            let row = &values[y * width..(y + 1) * width];
+            for (o, block) in out.iter_mut().zip(row.chunks(factor)) {
+                *o += block.iter().map(|&v| f64::from(v)).sum::<f64>();
+            }
+        }
+        for (bx, o) in out.iter_mut().enumerate() {
+            let block_w = ((bx + 1) * factor).min(width) - bx * factor;
+            *o /= (block_w * block_h) as f64;
+        }
+    }
+    (means, lw, lh)
+}
+
+/// For each of `n` full-resolution positions, the two low-resolution samples (of `low_n`)
+/// around it and the weight of the second: pixel `j` of the low image is centred on full
+/// position `(j + ½) factor − ½`; beyond the outer centres the edge sample repeats.
+fn bilinear_taps(n: usize, low_n: usize, factor: usize) -> Vec<(usize, usize, f64)> {
+    (0..n)
+        .map(|i| {
+            let at = ((i as f64 + 0.5) / factor as f64 - 0.5).clamp(0.0, (low_n - 1) as f64);
+            let j0 = at.floor() as usize;
+            let j1 = (j0 + 1).min(low_n - 1);
+            (j0, j1, at - j0 as f64)
+        })
+        .collect()
+}
+
+/// The guided filter, computed as He and Sun's fast guided filter ("Fast Guided
+/// Filter", 2015): the window statistics and the coefficients `a`, `b` on the guide and
+/// input subsampled by `factor`, their window means bilinearly upsampled, and `q` formed
+/// with the full-resolution guide, so edges stay at full resolution. The guide's
+/// statistics are computed once, for several passes.
+pub struct GuidedFilter {
+    width: usize,
+    height: usize,
+    factor: usize,
+    /// The full-resolution guide.
+    guide: Vec<f32>,
+    /// The subsampled guide.
+    low_guide: Vec<f64>,
+    mean_guide: Vec<f64>,
+    /// `var(I) + ε` per window (subsampled).
+    var_guide_eps: Vec<f64>,
+    boxes: BoxMean,
+    x_taps: Vec<(usize, usize, f64)>,
+    y_taps: Vec<(usize, usize, f64)>,
+}
+
+impl GuidedFilter {
+    /// The filter of a `width × height` guide (row-major) with window radius `radius` px
+    /// and regulariser `eps` (in the guide's units squared), working at `1 / factor` of
+    /// the resolution (1 = the exact filter; the radius is scaled with it).
+    pub fn new(
+        guide: Vec<f32>,
+        width: usize,
+        height: usize,
+        radius: usize,
+        eps: f64,
+        factor: usize,
+    ) -> Self {
+        let factor = factor.max(1);
+        let (low_guide, lw, lh) = downsample(&guide, width, height, factor);
+        let low_radius = ((radius as f64 / factor as f64).round() as usize).max(1);
+        let mut boxes = BoxMean::new(lw, lh, low_radius);
+        let mean_guide = boxes.mean(&low_guide);
+        let squares: Vec<f64> = low_guide.iter().map(|g| g * g).collect();
+        let var_guide_eps = boxes
+            .mean(&squares)
+            .iter()
+            .zip(&mean_guide)
+            // A rounding-negative variance of a flat window is zero.
+            .map(|(m2, m)| (m2 - m * m).max(0.0) + eps)
+            .collect();
+        Self {
+            width,
+            height,
+            factor,
+            guide,
+            low_guide,
+            mean_guide,
+            var_guide_eps,
+            boxes,
+            x_taps: bilinear_taps(width, lw, factor),
+            y_taps: bilinear_taps(height, lh, factor),
+        }
+    }
+
+    /// The filtered `input` (the guide's size).
+    pub fn apply(&mut self, input: &[f32]) -> Vec<f32> {
+        let (low_input, lw, _) = downsample(input, self.width, self.height, self.factor);
+        let mean_input = self.boxes.mean(&low_input);
+        let products: Vec<f64> = self
+            .low_guide
+            .iter()
+            .zip(&low_input)
+            .map(|(g, p)| g * p)
+            .collect();
+        let mean_product = self.boxes.mean(&products);
+        let mut a = Vec::with_capacity(low_input.len());
+        let mut b = Vec::with_capacity(low_input.len());
+        for i in 0..low_input.len() {
+            let cov = mean_product[i] - self.mean_guide[i] * mean_input[i];
+            let ai = cov / self.var_guide_eps[i];
+            a.push(ai);
+            b.push(mean_input[i] - ai * self.mean_guide[i]);
+        }
+        let (mean_a, mean_b) = (self.boxes.mean(&a), self.boxes.mean(&b));
+        // Vertically first, into rows of the low resolution, then along each row.
+        let mut row_a = vec![0.0; lw];
+        let mut row_b = vec![0.0; lw];
+        let mut out = Vec::with_capacity(input.len());
+        for (y, &(y0, y1, wy)) in self.y_taps.iter().enumerate() {
+            let lerp_rows = |m: &[f64], row: &mut [f64]| {
+                let (top, bottom) = (&m[y0 * lw..(y0 + 1) * lw], &m[y1 * lw..(y1 + 1) * lw]);
+                for ((r, t), b) in row.iter_mut().zip(top).zip(bottom) {
+                    *r = t + (b - t) * wy;
+                }
+            };
+            lerp_rows(&mean_a, &mut row_a);
+            lerp_rows(&mean_b, &mut row_b);
+            let guide = &self.guide[y * self.width..(y + 1) * self.width];
+            for (&(x0, x1, wx), g) in self.x_taps.iter().zip(guide) {
+                let a = row_a[x0] + (row_a[x1] - row_a[x0]) * wx;
+                let b = row_b[x0] + (row_b[x1] - row_b[x0]) * wx;
+                out.push((a * f64::from(*g) + b) as f32);
+            }
+        }
+        out
+    }
+}
+
+/// Inverse depth, 1/m, clamped to [0, 10] as the RTN encoding clamps it; invalid depth
+/// (0, negative, NaN) is 0, i.e. as far as possible.
+fn inverse_depth(depth_m: f32) -> f32 {
+    if depth_m.is_finite() && depth_m > 0.0 {
+        (1.0 / depth_m).min(10.0)
+    } else {
+        0.0
+    }
+}
+
+/// The binary rigidity mask (≥ 128 rigid) snapped to the depth edges of its frame:
+/// 255 = rigid, 0 = moving. `Err` gives the depth's `(width, height)` when it is not the
+/// mask's size.
+pub fn depth_guided_rigidity(
+    rigidity: &Mask,
+    depth_m: &DepthImage,
+    cfg: &DepthGuideConfig,
+) -> Result<Mask, (usize, usize)> {
+    let (w, h) = (rigidity.width, rigidity.height);
+    depth_m.check_size((w, h))?;
+    if cfg.passes == 0 || rigidity.is_empty() {
+        return Ok(rigidity.clone());
+    }
+    let guide: Vec<f32> = depth_m.data.iter().map(|&d| inverse_depth(d)).collect();
+    let factor = cfg.subsampling(w, h);
+    let mut filter = GuidedFilter::new(guide, w, h, cfg.radius_px(w, h), cfg.eps_per_m2, factor);
+    let mut q: Vec<f32> = rigidity
+        .data
+        .iter()
+        .map(|&v| if is_rigid(v) { 1.0 } else { 0.0 })
+        .collect();
+    for _ in 0..cfg.passes {
+        q = filter.apply(&q);
+        for v in &mut q {
+            *v = v.clamp(0.0, 1.0);
+        }
+    }
+    let keep = small_moving_regions(rigidity, cfg.keep_regions_below_px(w, h));
+    let mut out = rigidity.clone();
+    for ((o, v), kept) in out.data.iter_mut().zip(&q).zip(&keep) {
+        *o = if !kept && *v >= 0.5 { 255 } else { 0 };
+    }
+    Ok(out)
+}
+
+/// Per pixel: whether it belongs to a 4-connected moving region (< 128) of fewer than
+/// `below_px` pixels.
+fn small_moving_regions(rigidity: &Mask, below_px: usize) -> Vec<bool> {
+    let (w, h) = (rigidity.width, rigidity.height);
+    let moving = |i: usize| !is_rigid(rigidity.data[i]);
+    let mut seen = vec![false; w * h];
+    let mut small = vec![false; w * h];
+    let (mut stack, mut region) = (Vec::new(), Vec::new());
+    for start in 0..w * h {
+        if seen[start] || !moving(start) {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        region.clear();
+        while let Some(i) = stack.pop() {
+            region.push(i);
+            let (x, y) = (i % w, i / w);
+            let neighbours = [
+                (x > 0).then(|| i - 1),
+                (x + 1 < w).then(|| i + 1),
+                (y > 0).then(|| i - w),
+                (y + 1 < h).then(|| i + w),
+            ];
+            for n in neighbours.into_iter().flatten() {
+                if !seen[n] && moving(n) {
+                    seen[n] = true;
+                    stack.push(n);
+                }
+            }
+        }
+        if region.len() < below_px {
+            for &i in &region {
+                small[i] = true;
+            }
+        }
+    }
+    small
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Window means by brute force, the border pixels repeated outwards, for comparison.
+    fn brute_mean(values: &[f64], w: usize, h: usize, r: usize) -> Vec<f64> {
+        let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+        let r = r as isize;
+        let mut out = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                for dy in -r..=r {
+                    for dx in -r..=r {
+                        let (xx, yy) = (clamp(x as isize + dx, w), clamp(y as isize + dy, h));
+                        s += values[yy * w + xx];
+                    }
+                }
+                out[y * w + x] = s / ((2 * r + 1) * (2 * r + 1)) as f64;
+            }
+        }
+        out
+    }
+
+    /// A deterministic pseudo-random image in [0, 1).
+    fn noise(n: usize, seed: u64) -> Vec<f64> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (s >> 11) as f64 / (1u64 << 53) as f64
+            })
+            .collect()
+    }
+
+    /// Proves the running-sum means equal the brute-force window means, the padded
+    /// windows at the border (and radii beyond the image) included, to rounding (1e-12 on
+    /// values in [0, 1)).
+    #[test]
+    fn box_means_match_brute_force_at_every_pixel() {
+        let (w, h) = (13, 9);
+        let v = noise(w * h, 7);
+        for r in [0, 1, 3, 20] {
+            let got = BoxMean::new(w, h, r).mean(&v);
+            for (g, want) in got.iter().zip(brute_mean(&v, w, h, r)) {
+                assert!((g - want).abs() < 1e-12, "r {r}: {g} vs {want}");
+            }
+        }
+    }
+
+    /// Proves the filter against a direct evaluation of its formulas (brute-force means)
+    /// on a random guide and input, to 1e-9.
+    #[test]
+    fn guided_filter_matches_its_definition() {
+        let (w, h, r, eps) = (11, 8, 2, 1e-3);
+        let guide32: Vec<f32> = noise(w * h, 3).iter().map(|&g| g as f32).collect();
+        let guide: Vec<f64> = guide32.iter().map(|&g| f64::from(g)).collect();
+        let p32: Vec<f32> = noise(w * h, 5).iter().map(|&v| v as f32).collect();
+        let p: Vec<f64> = p32.iter().map(|&v| f64::from(v)).collect();
+        let m = |v: &[f64]| brute_mean(v, w, h, r);
+        let (mi, mp) = (m(&guide), m(&p));
+        let ip: Vec<f64> = guide.iter().zip(&p).map(|(a, b)| a * b).collect();
+        let ii: Vec<f64> = guide.iter().map(|a| a * a).collect();
+        let (mip, mii) = (m(&ip), m(&ii));
+        let a: Vec<f64> = (0..w * h)
+            .map(|i| (mip[i] - mi[i] * mp[i]) / (mii[i] - mi[i] * mi[i] + eps))
+            .collect();
+        let b: Vec<f64> = (0..w * h).map(|i| mp[i] - a[i] * mi[i]).collect();
+        let (ma, mb) = (m(&a), m(&b));
+        // The output is f32: rounding of values near 1 is 6e-8.
+        let got = GuidedFilter::new(guide32, w, h, r, eps, 1).apply(&p32);
+        for i in 0..w * h {
+            let (got, want) = (f64::from(got[i]), ma[i] * guide[i] + mb[i]);
+            assert!((got - want).abs() < 1e-6, "pixel {i}: {got} vs {want}");
+        }
+    }
+
+    /// A flat guide turns the filter into a plain blur (a = 0, so q is the window mean of
+    /// the window means): the guide, not the filter, is what keeps edges.
+    #[test]
+    fn a_flat_guide_gives_a_plain_blur() {
+        let (w, h, r) = (10, 6, 2);
+        let p32: Vec<f32> = noise(w * h, 11).iter().map(|&v| v as f32).collect();
+        let p: Vec<f64> = p32.iter().map(|&v| f64::from(v)).collect();
+        let got = GuidedFilter::new(vec![0.5; w * h], w, h, r, 1e-3, 1).apply(&p32);
+        let blurred = brute_mean(&brute_mean(&p, w, h, r), w, h, r);
+        for (g, want) in got.iter().zip(blurred) {
+            assert!((f64::from(*g) - want).abs() < 1e-6);
+        }
+    }
+
+    /// A scene of a near object (1 m) in front of a wall (4 m): a mask that calls a
+    /// 3-pixel halo around the object moving too (as the RTN's blurred boundary does)
+    /// comes back exactly on the depth edge, and an all-rigid mask stays all rigid. At
+    /// 64 × 48 the filter is exact; at 330 × 250 it is the fast one (subsampled by 2,
+    /// with partial blocks at the right and bottom).
+    #[test]
+    fn a_blurred_mask_snaps_to_the_depth_edge() {
+        for (w, h) in [(64, 48), (330, 250)] {
+            let (ox, oy) = (w * 5 / 16, h * 5 / 16);
+            let (ow, oh) = (w * 5 / 16, h * 5 / 12);
+            let object =
+                |x: usize, y: usize| (ox..ox + ow).contains(&x) && (oy..oy + oh).contains(&y);
+            let halo = |x: usize, y: usize| {
+                (ox - 3..ox + ow + 3).contains(&x) && (oy - 3..oy + oh + 3).contains(&y)
+            };
+            let mut depth = DepthImage::filled(w, h, 4.0);
+            let mut mask = Mask::filled(w, h, 255);
+            for y in 0..h {
+                for x in 0..w {
+                    if object(x, y) {
+                        *depth.at_mut(x, y) = 1.0;
+                    }
+                    if halo(x, y) {
+                        *mask.at_mut(x, y) = 0;
+                    }
+                }
+            }
+            let cfg = DepthGuideConfig::default();
+            assert_eq!(cfg.subsampling(w, h), if w > 160 { 2 } else { 1 });
+            let out = depth_guided_rigidity(&mask, &depth, &cfg).unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let want = if object(x, y) { 0 } else { 255 };
+                    assert_eq!(*out.at(x, y), want, "{w} × {h}: ({x}, {y})");
+                }
+            }
+            let all_rigid = Mask::filled(w, h, 255);
+            assert_eq!(
+                depth_guided_rigidity(&all_rigid, &depth, &cfg),
+                Ok(all_rigid)
+            );
+        }
+    }
+
+    /// A small moving blob in the middle of the window's depth range (as a small mover
+    /// the network found is) stays moving, while a large blurred one is still cleaned:
+    /// the filter alone hands the small one to the rigid scene around it.
+    #[test]
+    fn small_moving_regions_are_kept() {
+        let (w, h) = (64, 48);
+        // A floor receding from 1 m (bottom) to 5 m (top), a small mover on it at the
+        // depth of the floor behind it plus 0.3 m.
+        let floor = |y: usize| 5.0 - 4.0 * y as f32 / (h - 1) as f32;
+        let mut depth =
+            DepthImage::from_vec(w, h, (0..w * h).map(|i| floor(i / w)).collect()).unwrap();
+        let blob = |x: usize, y: usize| (30..34).contains(&x) && (22..26).contains(&y);
+        let mut mask = Mask::filled(w, h, 255);
+        for y in 22..26 {
+            for x in 30..34 {
+                *depth.at_mut(x, y) = floor(y) - 0.3;
+                *mask.at_mut(x, y) = 0;
+            }
+        }
+        let cfg = DepthGuideConfig::default();
+        let keep_below = cfg.keep_regions_below_px(w, h);
+        assert_eq!(keep_below, (21 * 21) / 3);
+        let kept = depth_guided_rigidity(&mask, &depth, &cfg).unwrap();
+        let unprotected = DepthGuideConfig {
+            keep_regions_below_window_fraction: 0.0,
+            ..cfg
+        };
+        let erased = depth_guided_rigidity(&mask, &depth, &unprotected).unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let want = if blob(x, y) { 0 } else { 255 };
+                assert_eq!(*kept.at(x, y), want, "({x}, {y})");
+            }
+        }
+        assert!(erased.data.iter().filter(|&&v| v == 0).count() < 16);
+        let regions = small_moving_regions(&mask, 17);
+        assert_eq!(regions.iter().filter(|&&k| k).count(), 16);
+        assert!(small_moving_regions(&mask, 16).iter().all(|&k| !k));
+    }
+
+    /// Invalid depth is a guide of 0 (far), never NaN in the output; the radius scales
+    /// with the larger side; a depth of the wrong size is an error.
+    #[test]
+    fn invalid_depth_and_radius() {
+        assert_eq!(inverse_depth(0.0), 0.0);
+        assert_eq!(inverse_depth(f32::NAN), 0.0);
+        assert_eq!(inverse_depth(0.01), 10.0);
+        assert_eq!(inverse_depth(2.0), 0.5);
+        let cfg = DepthGuideConfig::default();
+        assert_eq!(cfg.radius_px(320, 240), 48);
+        assert_eq!(cfg.radius_px(240, 320), 48);
+        assert_eq!(cfg.radius_px(2, 2), 1);
+        let mut depth = DepthImage::filled(8, 8, f32::NAN);
+        *depth.at_mut(3, 3) = 1.0;
+        let out = depth_guided_rigidity(&Mask::filled(8, 8, 0), &depth, &cfg).unwrap();
+        assert!(out.data.iter().all(|&v| v == 0));
+        // A depth image of another size is refused, not indexed out of bounds.
+        let small = DepthImage::filled(4, 8, 1.0);
+        assert_eq!(
+            depth_guided_rigidity(&Mask::filled(8, 8, 0), &small, &cfg),
+            Err((4, 8))
+        );
+    }
+}
