@@ -9,6 +9,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use rigidflow::camera::Se3;
 use rigidflow::motion::compose;
 use rigidflow::pipeline::pair::{estimate_pair, PairInputs, PoseConfig, VerifyConfig};
+use rigidflow::refine::depth_guide::{depth_guided_rigidity, DepthGuideConfig};
 use rigidflow::refine::direct::{align, DirectConfig, DirectInput};
 use rigidflow::refine::gauss_newton::{solve_gated, Observation, SolverSettings};
 use rigidflow::refine::sampling::sample_correspondences;
@@ -61,8 +62,10 @@ fn bench(c: &mut Criterion) {
         output_rigidity0: None,
         init: Se3::identity(),
     };
+    // As `process` runs it with the RTN: the check and the depth-guided output mask on.
     let pose_cfg = PoseConfig {
         verify: Some(VerifyConfig::default()),
+        depth_guide: Some(DepthGuideConfig::default()),
         ..PoseConfig::default()
     };
     let runs = 20;
@@ -74,7 +77,7 @@ fn bench(c: &mut Criterion) {
         );
     }
     eprintln!(
-        "pose stage 640×480 (refine, check, refine, align, compose): {:.1} ms CPU per pair (one core)",
+        "pose stage 640×480 (refine, check, refine, align, compose, depth-guided mask): {:.1} ms CPU per pair (one core)",
         (support::process_cpu_s() - c0) / runs as f64 * 1e3
     );
     let c0 = support::process_cpu_s();
@@ -124,6 +127,18 @@ fn bench(c: &mut Criterion) {
         last.pixels_used,
         last.iterations,
         last.accepted
+    );
+    // The depth-guided output mask alone (refine::depth_guide).
+    let guide = DepthGuideConfig::default();
+    let c0 = support::process_cpu_s();
+    for _ in 0..runs {
+        std::hint::black_box(
+            depth_guided_rigidity(&gt.rigidity, &f0.depth_m, &guide).expect("same size"),
+        );
+    }
+    eprintln!(
+        "  of which the depth-guided output mask: {:.1} ms CPU per pair (one core)",
+        (support::process_cpu_s() - c0) / runs as f64 * 1e3
     );
     c.bench_function("pose stage 640x480 (one core)", |b| {
         b.iter(|| pool.install(|| estimate_pair(&pose_cfg, &pair)))

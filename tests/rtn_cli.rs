@@ -122,19 +122,27 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
     );
 }
 
-/// `--rtn-output-size` draws the output mask from a larger-input RTN pass: on a held-out
-/// `high` log (seed 202 of the model card's table, 6 frames at 320 × 240) the mean IoU
-/// rises (0.757 → 0.813 when written; 0.78 → 0.84 on its 16-frame log), while every
-/// pair's camera motion stays bit-identical, because the pose keeps the model's own
-/// input size. A conflicting flag is refused as a bad argument.
+/// Two ways to a sharper output mask, on a held-out `high` log (seed 202 of the model
+/// card's table, 6 frames at 320 × 240), each against the plain network mask
+/// (`--no-depth-guide`):
+/// - the default depth-guided filter (0.757 → 0.886 when written);
+/// - `--rtn-output-size`, a larger-input RTN pass (0.757 → 0.813 when written, before
+///   the filter was the default).
+///
+/// Every pair's camera motion stays bit-identical in all three runs: the mask only
+/// changes the output. A conflicting flag is refused as a bad argument.
 #[test]
-fn the_output_pass_sharpens_the_mask_and_keeps_the_pose() {
+fn sharper_masks_keep_the_pose() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("high.mcap");
     synth_ok(&log, ("high", "202", "6"), ("320", "240"), &[]);
-    let (plain, sharp) = (
-        process_and_eval(dir.path(), &log, &[], "plain"),
-        process_and_eval(dir.path(), &log, &["--rtn-output-size", "256x192"], "sharp"),
+    let unguided = process_and_eval(dir.path(), &log, &["--no-depth-guide"], "unguided");
+    let guided = process_and_eval(dir.path(), &log, &[], "guided");
+    let sharp = process_and_eval(
+        dir.path(),
+        &log,
+        &["--no-depth-guide", "--rtn-output-size", "256x192"],
+        "sharp",
     );
     let pairs = |r: &serde_json::Value| r["pairs"].as_array().unwrap().clone();
     let mean_iou = |r: &serde_json::Value| {
@@ -144,14 +152,24 @@ fn the_output_pass_sharpens_the_mask_and_keeps_the_pose() {
             .sum::<f64>()
             / p.len() as f64
     };
-    assert_eq!(pairs(&plain).len(), 5);
-    for (a, b) in pairs(&plain).iter().zip(&pairs(&sharp)) {
-        for key in ["rpe_t_m", "rpe_r_deg", "ef_epe_px"] {
-            assert_eq!(a[key], b[key], "pair {}: {key}", a["pair"]);
+    assert_eq!(pairs(&unguided).len(), 5);
+    for other in [&guided, &sharp] {
+        for (a, b) in pairs(&unguided).iter().zip(&pairs(other)) {
+            for key in ["rpe_t_m", "rpe_r_deg", "ef_epe_px"] {
+                assert_eq!(a[key], b[key], "pair {}: {key}", a["pair"]);
+            }
         }
     }
-    let (before, after) = (mean_iou(&plain), mean_iou(&sharp));
-    assert!(after > before + 0.02, "mean IoU {before:.3} → {after:.3}");
+    let base = mean_iou(&unguided);
+    let (with_guide, with_pass) = (mean_iou(&guided), mean_iou(&sharp));
+    assert!(
+        with_guide > base + 0.05,
+        "mean IoU {base:.3} → {with_guide:.3} (depth guide)"
+    );
+    assert!(
+        with_pass > base + 0.02,
+        "mean IoU {base:.3} → {with_pass:.3} (output pass)"
+    );
     let out = dir.path().join("bad.mcap");
     let run = process_run(
         &log,

@@ -23,6 +23,7 @@ use crate::pipeline::pair::{rigid_ratio, PoseConfig, VerifyConfig};
 use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
 use crate::pipeline::transport::{shm, Transport};
 use crate::pipeline::wire::PairMsg;
+use crate::refine::depth_guide::DepthGuideConfig;
 use crate::refine::direct::DirectConfig;
 use crate::rtn::RtnModel;
 
@@ -509,6 +510,9 @@ pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
         // The alignment corrects the errors of estimated flow; oracle flow has none.
         direct: (!args.no_dense_alignment && args.flow != FlowArg::Gt).then(DirectConfig::default),
         output_rigid_from: output_rigid_from(args.rigid_probability),
+        // For a learned mask, like the check; ground truth stays as it is.
+        depth_guide: (args.rigidity == RigidityArg::Rtn && !args.no_depth_guide)
+            .then(DepthGuideConfig::default),
         ..PoseConfig::default()
     };
     pose.ransac.seed = args.ransac_seed;

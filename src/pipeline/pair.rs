@@ -6,6 +6,7 @@
 use crate::camera::Se3;
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::motion::{self, MotionFields};
+use crate::refine::depth_guide::{depth_guided_rigidity, DepthGuideConfig};
 use crate::refine::direct::{DirectConfig, DirectInput};
 use crate::refine::{self, RansacConfig, RefineConfig, RefineInput};
 
@@ -48,6 +49,9 @@ pub struct PoseConfig {
     /// the network's own decision ([`refine::is_rigid`], 128). A binary mask (ground
     /// truth, 0 / 255) comes out the same for any value in 1-255.
     pub output_rigid_from: u8,
+    /// Snap the output mask of a given rigidity to frame t's depth edges (see
+    /// [`refine::depth_guide`]); `None` keeps the thresholded mask.
+    pub depth_guide: Option<DepthGuideConfig>,
 }
 
 /// [`PoseConfig::output_rigid_from`] by default: a rigid probability of 0.35 (89.25,
@@ -96,6 +100,8 @@ impl Default for PoseConfig {
             verify: None,
             direct: Some(DirectConfig::default()),
             output_rigid_from: DEFAULT_OUTPUT_RIGID_FROM,
+            // Opt-in, like the check: for a learned mask.
+            depth_guide: None,
         }
     }
 }
@@ -290,6 +296,15 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // network's graded call, thresholded where it is calibrated.
     for v in &mut rigidity.data {
         *v = if *v >= cfg.output_rigid_from { 255 } else { 0 };
+    }
+    // Its boundaries, blurred at the network's resolution, moved to the depth edges.
+    if let (Some(guide), Some(_)) = (&cfg.depth_guide, output_mask0) {
+        rigidity = depth_guided_rigidity(&rigidity, &f0.depth_m, guide).map_err(|(w, h)| {
+            PairError::Inputs(format!(
+                "frame t's depth is {w}×{h}, its rigidity {}×{}",
+                rigidity.width, rigidity.height
+            ))
+        })?;
     }
     Ok(PairResult {
         cam1_from_cam0,
