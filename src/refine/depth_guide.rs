@@ -348,40 +348,63 @@ pub fn depth_guided_rigidity(
 }
 
 /// Per pixel: whether it belongs to a 4-connected moving region (< 128) of fewer than
-/// `below_px` pixels.
+/// `below_px` pixels. Labels runs of moving pixels, row by row, and joins the runs that
+/// touch in the row above (union-find), so the work per pixel is one comparison.
 fn small_moving_regions(rigidity: &Mask, below_px: usize) -> Vec<bool> {
-    let (w, h) = (rigidity.width, rigidity.height);
-    let moving = |i: usize| !is_rigid(rigidity.data[i]);
-    let mut seen = vec![false; w * h];
-    let mut small = vec![false; w * h];
-    let (mut stack, mut region) = (Vec::new(), Vec::new());
-    for start in 0..w * h {
-        if seen[start] || !moving(start) {
-            continue;
+    let w = rigidity.width;
+    // Runs (row, x0, x1) of moving pixels, in raster order.
+    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+    for (y, row) in rigidity.data.chunks(w.max(1)).enumerate() {
+        let mut x = 0;
+        while x < row.len() {
+            if is_rigid(row[x]) {
+                x += 1;
+                continue;
+            }
+            let x0 = x;
+            while x < row.len() && !is_rigid(row[x]) {
+                x += 1;
+            }
+            runs.push((y, x0, x));
         }
-        seen[start] = true;
-        stack.push(start);
-        region.clear();
-        while let Some(i) = stack.pop() {
-            region.push(i);
-            let (x, y) = (i % w, i / w);
-            let neighbours = [
-                (x > 0).then(|| i - 1),
-                (x + 1 < w).then(|| i + 1),
-                (y > 0).then(|| i - w),
-                (y + 1 < h).then(|| i + w),
-            ];
-            for n in neighbours.into_iter().flatten() {
-                if !seen[n] && moving(n) {
-                    seen[n] = true;
-                    stack.push(n);
-                }
+    }
+    let mut parent: Vec<usize> = (0..runs.len()).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    // `above`: the runs of row y - 1, as a range of `runs`; `row_start`: row y's first.
+    let (mut above, mut row_start) = (0..0, 0);
+    for i in 0..runs.len() {
+        let (y, x0, x1) = runs[i];
+        if i > 0 && runs[i - 1].0 != y {
+            // Run i starts a row; the row just finished touches it only if adjacent.
+            above = if runs[i - 1].0 + 1 == y {
+                row_start..i
+            } else {
+                i..i
+            };
+            row_start = i;
+        }
+        for j in above.clone() {
+            let (_, a0, a1) = runs[j];
+            if a0 < x1 && x0 < a1 {
+                let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
+                parent[ri.max(rj)] = ri.min(rj);
             }
         }
-        if region.len() < below_px {
-            for &i in &region {
-                small[i] = true;
-            }
+    }
+    let mut area = vec![0usize; runs.len()];
+    for (i, &(_, x0, x1)) in runs.iter().enumerate() {
+        area[root(&mut parent, i)] += x1 - x0;
+    }
+    let mut small = vec![false; rigidity.len()];
+    for (i, &(y, x0, x1)) in runs.iter().enumerate() {
+        if area[root(&mut parent, i)] < below_px {
+            small[y * w + x0..y * w + x1].fill(true);
         }
     }
     small
@@ -409,6 +432,46 @@ mod tests {
             }
         }
         out
+    }
+
+    /// The small moving regions by a plain flood fill, for comparison.
+    fn flood_fill_small_regions(m: &Mask, below: usize) -> Vec<bool> {
+        let (w, h) = (m.width, m.height);
+        let moving = |i: usize| m.data[i] < 128;
+        let (mut seen, mut small) = (vec![false; w * h], vec![false; w * h]);
+        for start in 0..w * h {
+            if seen[start] || !moving(start) {
+                continue;
+            }
+            seen[start] = true;
+            let (mut stack, mut region) = (vec![start], vec![]);
+            while let Some(i) = stack.pop() {
+                region.push(i);
+                let (x, y) = (i % w, i / w);
+                let mut visit = |n: usize| {
+                    if !seen[n] && moving(n) {
+                        seen[n] = true;
+                        stack.push(n);
+                    }
+                };
+                if x > 0 {
+                    visit(i - 1);
+                }
+                if x + 1 < w {
+                    visit(i + 1);
+                }
+                if y > 0 {
+                    visit(i - w);
+                }
+                if y + 1 < h {
+                    visit(i + w);
+                }
+            }
+            if region.len() < below {
+                region.iter().for_each(|&i| small[i] = true);
+            }
+        }
+        small
     }
 
     /// A deterministic pseudo-random image in [0, 1).
@@ -526,7 +589,8 @@ mod tests {
 
     /// A small moving blob in the middle of the window's depth range (as a small mover
     /// the network found is) stays moving, while a large blurred one is still cleaned:
-    /// the filter alone hands the small one to the rigid scene around it.
+    /// the filter alone hands the small one to the rigid scene around it. The run-based
+    /// labelling agrees with a flood fill on random masks.
     #[test]
     fn small_moving_regions_are_kept() {
         let (w, h) = (64, 48);
@@ -559,6 +623,22 @@ mod tests {
             }
         }
         assert!(erased.data.iter().filter(|&&v| v == 0).count() < 16);
+        // Dense masks, and narrow sparse ones with empty rows between regions.
+        let cases = [(23, 17, 0.45), (23, 17, 0.6), (4, 30, 0.3), (4, 30, 0.15)];
+        for (seed, (w, h, p)) in (1..).zip(cases) {
+            let data = noise(w * h, seed)
+                .iter()
+                .map(|&v| if v < p { 0 } else { 255 })
+                .collect();
+            let random = Mask::from_vec(w, h, data).unwrap();
+            for below in [2, 5, 20, 1000] {
+                assert_eq!(
+                    small_moving_regions(&random, below),
+                    flood_fill_small_regions(&random, below),
+                    "seed {seed}, below {below}"
+                );
+            }
+        }
         let regions = small_moving_regions(&mask, 17);
         assert_eq!(regions.iter().filter(|&&k| k).count(), 16);
         assert!(small_moving_regions(&mask, 16).iter().all(|&k| !k));
