@@ -70,7 +70,7 @@ impl DepthGuideConfig {
 
     /// The larger side of the image the coefficients are computed on, px. At 0.15 of it
     /// the window radius is 24 working pixels, so the subsampling costs no accuracy
-    /// that matters, and the cost no longer grows with the square of the input size.
+    /// that matters; at 640 × 480 the window statistics see a sixteenth of the pixels.
     pub const WORKING_SIDE_PX: usize = 160;
 
     /// The area under which a moving region is kept as it is, px.
@@ -82,8 +82,9 @@ impl DepthGuideConfig {
 
 /// Means over `(2r+1)²` windows of a `width × height` image whose border pixels repeat
 /// outwards (scipy's `mode="nearest"`). Clipping the windows to the image instead was
-/// worse at the radii used here: at the border a clipped window's mean is mostly
-/// pixels up to 2r away. Separable running sums: O(1) per pixel whatever the radius.
+/// worse at the radii used here: at the border a clipped window holds only the pixels
+/// on the inner side, so its mean is centred r/2 inside the image. Separable running
+/// sums: O(1) per pixel whatever the radius.
 struct BoxMean {
     width: usize,
     height: usize,
@@ -203,7 +204,7 @@ fn bilinear_taps(n: usize, low_n: usize, factor: usize) -> Vec<(usize, usize, f6
 /// input subsampled by `factor`, their window means bilinearly upsampled, and `q` formed
 /// with the full-resolution guide, so edges stay at full resolution. The guide's
 /// statistics are computed once, for several passes.
-pub struct GuidedFilter {
+struct GuidedFilter {
     width: usize,
     height: usize,
     factor: usize,
@@ -220,10 +221,11 @@ pub struct GuidedFilter {
 }
 
 impl GuidedFilter {
-    /// The filter of a `width × height` guide (row-major) with window radius `radius` px
-    /// and regulariser `eps` (in the guide's units squared), working at `1 / factor` of
-    /// the resolution (1 = the exact filter; the radius is scaled with it).
-    pub fn new(
+    /// The filter of a non-empty `width × height` guide (row-major) with window radius
+    /// `radius` px and regulariser `eps` (in the guide's units squared), working at
+    /// `1 / factor` of the resolution (1 = the exact filter; the radius is scaled with it
+    /// and is at least 1 working pixel).
+    fn new(
         guide: Vec<f32>,
         width: usize,
         height: usize,
@@ -259,7 +261,7 @@ impl GuidedFilter {
     }
 
     /// The filtered `input` (the guide's size).
-    pub fn apply(&mut self, input: &[f32]) -> Vec<f32> {
+    fn apply(&mut self, input: &[f32]) -> Vec<f32> {
         let (low_input, lw, _) = downsample(input, self.width, self.height, self.factor);
         let mean_input = self.boxes.mean(&low_input);
         let products: Vec<f64> = self
