@@ -10,15 +10,6 @@ fn synth(out: &Path, preset: &str, seed: &str) {
     synth_ok(out, (preset, seed, "5"), ("160", "120"), &[]);
 }
 
-fn all(report: &serde_json::Value) -> &serde_json::Value {
-    report["groups"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|g| g["group"] == "all")
-        .unwrap()
-}
-
 /// Oracle flow and rigidity: C1 within 1 mm and 0.01° of the truth on every pair, and
 /// the ego-motion flow matches the ground truth to < 0.05 px (the refine check's bounds),
 /// in every non-rigid bucket.

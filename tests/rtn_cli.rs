@@ -12,6 +12,11 @@ fn process_and_eval(dir: &Path, log: &Path, extra: &[&str], name: &str) -> serde
     eval(&out, log)
 }
 
+/// The mean over pairs of the rigidity mask's mean IoU, from an `eval --json` report.
+fn mean_iou(report: &serde_json::Value) -> f64 {
+    all(report)["rigidity_mean_iou"].as_f64().unwrap()
+}
+
 /// A two-step training run writes a loadable model; process uses it (RTN rigidity and
 /// pose initialisation) and writes every pair.
 #[test]
@@ -105,14 +110,7 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
     ]);
     assert_eq!(run.code, 0, "{}", run.stderr);
     let iou = |extra: &[&str], name: &str| -> f64 {
-        process_and_eval(dir.path(), &log, extra, name)["groups"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|g| g["group"] == "all")
-            .unwrap()["rigidity_mean_iou"]
-            .as_f64()
-            .unwrap()
+        mean_iou(&process_and_eval(dir.path(), &log, extra, name))
     };
     let all_rigid = iou(&["--rigidity", "none"], "all_rigid");
     let shipped = iou(&["--no-rigidity-check"], "shipped");
@@ -145,13 +143,6 @@ fn sharper_masks_keep_the_pose() {
         "sharp",
     );
     let pairs = |r: &serde_json::Value| r["pairs"].as_array().unwrap().clone();
-    let mean_iou = |r: &serde_json::Value| {
-        let p = pairs(r);
-        p.iter()
-            .map(|p| p["rigidity_mean_iou"].as_f64().unwrap())
-            .sum::<f64>()
-            / p.len() as f64
-    };
     assert_eq!(pairs(&unguided).len(), 5);
     for other in [&guided, &sharp] {
         for (a, b) in pairs(&unguided).iter().zip(&pairs(other)) {

@@ -122,6 +122,16 @@ pub fn eval(out: &Path, gt: &Path) -> serde_json::Value {
     serde_json::from_str(&run.stdout).expect("eval --json")
 }
 
+/// The "all" group of an `eval --json` report: the means over every pair.
+pub fn all(report: &serde_json::Value) -> &serde_json::Value {
+    report["groups"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|g| g["group"] == "all")
+        .unwrap()
+}
+
 /// Runs `rigidflow process INPUT -o OUT EXTRA...`, whatever its exit code.
 pub fn process_run(input: &Path, out: &Path, extra: &[&str]) -> Run {
     let args = [
