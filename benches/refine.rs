@@ -9,7 +9,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use rigidflow::camera::Se3;
 use rigidflow::motion::compose;
 use rigidflow::pipeline::pair::{estimate_pair, PairInputs, PoseConfig, VerifyConfig};
-use rigidflow::refine::depth_guide::{depth_guided_rigidity, DepthGuideConfig};
+use rigidflow::refine::depth_guide::{depth_guided_rigidity, DepthGuide, DepthGuideConfig};
 use rigidflow::refine::direct::{align, DirectConfig, DirectInput};
 use rigidflow::refine::gauss_newton::{solve_gated, Observation, SolverSettings};
 use rigidflow::refine::sampling::sample_correspondences;
@@ -138,6 +138,17 @@ fn bench(c: &mut Criterion) {
     }
     eprintln!(
         "  of which the depth-guided output mask: {:.1} ms CPU per pair (one core)",
+        (support::process_cpu_s() - c0) / runs as f64 * 1e3
+    );
+    // The check's start mask, snapped at the filter's working resolution with the same
+    // guide (DepthGuide::coarse_rigidity).
+    let mut shared = DepthGuide::new(&f0.depth_m, &guide);
+    let c0 = support::process_cpu_s();
+    for _ in 0..runs {
+        std::hint::black_box(shared.coarse_rigidity(&gt.rigidity).expect("same size"));
+    }
+    eprintln!(
+        "  of which the depth-guided start of the check: {:.1} ms CPU per pair (one core, guide shared)",
         (support::process_cpu_s() - c0) / runs as f64 * 1e3
     );
     c.bench_function("pose stage 640x480 (one core)", |b| {

@@ -418,12 +418,14 @@ pub struct PipelineArgs {
     /// the first camera motion and no second refinement.
     #[arg(long)]
     pub no_rigidity_check: bool,
-    /// Output the RTN mask as thresholded, without moving its boundaries to the depth
+    /// Use the RTN masks as thresholded, without moving their boundaries to the depth
     /// edges of frame t (a guided filter on inverse depth; moving regions smaller than a
     /// third of its window stay as they are). The network's mask is blurred at its own
-    /// input size (128x96); the filter removes the halo it leaves around moving objects
-    /// (mean IoU on 24 held-out synth `high` logs 0.72 → 0.83, mid 0.71 → 0.80, low
-    /// unchanged). The camera motion does not change.
+    /// input size (128x96); the filter removes the halo it leaves around moving objects.
+    /// It sharpens the output mask (mean IoU on 24 held-out synth `high` logs
+    /// 0.72 → 0.83, mid 0.71 → 0.80, low unchanged) and the mask the geometric check
+    /// starts from after the first camera-motion estimate (EF EPE 0.287 → 0.278 px on
+    /// those logs).
     #[arg(long)]
     pub no_depth_guide: bool,
     /// The output mask calls a pixel rigid where the RTN is at least this sure of it

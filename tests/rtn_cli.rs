@@ -127,10 +127,13 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
 /// - `--rtn-output-size`, a larger-input RTN pass (0.757 → 0.813 when written, before
 ///   the filter was the default).
 ///
-/// Every pair's camera motion stays bit-identical in all three runs: the mask only
-/// changes the output. A conflicting flag is refused as a bad argument.
+/// The output pass leaves every pair's camera motion bit-identical: it only draws the
+/// output mask. The depth guide also sharpens the mask the geometric check starts from,
+/// so it moves the camera motion, and must not make it worse: its mean EF EPE may be at
+/// most 0.02 px above the unguided run's (0.681 → 0.640 px when written). A conflicting
+/// flag is refused as a bad argument.
 #[test]
-fn sharper_masks_keep_the_pose() {
+fn sharper_masks_and_the_pose() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("high.mcap");
     synth_ok(&log, ("high", "202", "6"), ("320", "240"), &[]);
@@ -144,13 +147,30 @@ fn sharper_masks_keep_the_pose() {
     );
     let pairs = |r: &serde_json::Value| r["pairs"].as_array().unwrap().clone();
     assert_eq!(pairs(&unguided).len(), 5);
-    for other in [&guided, &sharp] {
-        for (a, b) in pairs(&unguided).iter().zip(&pairs(other)) {
-            for key in ["rpe_t_m", "rpe_r_deg", "ef_epe_px"] {
-                assert_eq!(a[key], b[key], "pair {}: {key}", a["pair"]);
-            }
+    for (a, b) in pairs(&unguided).iter().zip(&pairs(&sharp)) {
+        for key in ["rpe_t_m", "rpe_r_deg", "ef_epe_px"] {
+            assert_eq!(a[key], b[key], "pair {}: {key}", a["pair"]);
         }
     }
+    let mean_ef = |r: &serde_json::Value| {
+        let p = pairs(r);
+        p.iter()
+            .map(|p| p["ef_epe_px"].as_f64().unwrap())
+            .sum::<f64>()
+            / p.len() as f64
+    };
+    let (ef_unguided, ef_guided) = (mean_ef(&unguided), mean_ef(&guided));
+    assert!(
+        ef_guided <= ef_unguided + 0.02,
+        "mean EF EPE {ef_unguided:.3} → {ef_guided:.3} px with the depth guide"
+    );
+    assert!(
+        pairs(&unguided)
+            .iter()
+            .zip(&pairs(&guided))
+            .any(|(a, b)| a["ef_epe_px"] != b["ef_epe_px"]),
+        "the depth guide did not reach the geometric check"
+    );
     let base = mean_iou(&unguided);
     let (with_guide, with_pass) = (mean_iou(&guided), mean_iou(&sharp));
     assert!(

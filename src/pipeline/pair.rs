@@ -6,7 +6,7 @@
 use crate::camera::Se3;
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::motion::{self, MotionFields};
-use crate::refine::depth_guide::{depth_guided_rigidity, DepthGuideConfig};
+use crate::refine::depth_guide::{DepthGuide, DepthGuideConfig};
 use crate::refine::direct::{DirectConfig, DirectInput};
 use crate::refine::{self, RansacConfig, RefineConfig, RefineInput};
 
@@ -49,8 +49,9 @@ pub struct PoseConfig {
     /// the network's own decision ([`refine::is_rigid`], 128). A binary mask (ground
     /// truth, 0 / 255) comes out the same for any value in 1-255.
     pub output_rigid_from: u8,
-    /// Snap the output mask of a given rigidity to frame t's depth edges (see
-    /// [`refine::depth_guide`]); `None` keeps the thresholded mask.
+    /// Snap a given rigidity to frame t's depth edges (see [`refine::depth_guide`]):
+    /// the network's frame-t mask where the geometric check starts from it, and the
+    /// output mask. `None` keeps the thresholded masks.
     pub depth_guide: Option<DepthGuideConfig>,
 }
 
@@ -165,6 +166,11 @@ pub enum PairError {
 /// that finds too few correspondences keeps `init` (as the reference does) and says so.
 pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult, PairError> {
     let f0 = inputs.frame0;
+    // Frame t's depth as the guide of its masks, prepared once for both.
+    let mut depth_guide = match (&cfg.depth_guide, inputs.rigidity0) {
+        (Some(guide), Some(_)) => Some(DepthGuide::new(&f0.depth_m, guide)),
+        _ => None,
+    };
     let mut refine_input = RefineInput::new(
         f0.intrinsics,
         &f0.depth_m,
@@ -201,8 +207,17 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     ) {
         let ego = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &first.cam1_from_cam0)
             .map_err(|e| PairError::Inputs(e.to_string()))?;
+        // The check starts from the network's mask snapped to the depth edges, at block
+        // precision (the check decides each pixel again): the first refinement kept the
+        // network's cautious mask (no mover among its points), the check's geometry then
+        // decides the pixels the two disagree on (models/README.md, "The depth guide in
+        // the check").
+        let guided0 = match depth_guide.as_mut() {
+            Some(guide) => Some(snap_coarse(guide, mask0)?),
+            None => None,
+        };
         let mask = verify_rigidity(
-            mask0,
+            guided0.as_ref().unwrap_or(mask0),
             inputs.forward_flow,
             &ego,
             verify.rigid_below_px,
@@ -298,13 +313,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         *v = if *v >= cfg.output_rigid_from { 255 } else { 0 };
     }
     // Its boundaries, blurred at the network's resolution, moved to the depth edges.
-    if let (Some(guide), Some(_)) = (&cfg.depth_guide, output_mask0) {
-        rigidity = depth_guided_rigidity(&rigidity, &f0.depth_m, guide).map_err(|(w, h)| {
-            PairError::Inputs(format!(
-                "frame t's depth is {w}×{h}, its rigidity {}×{}",
-                rigidity.width, rigidity.height
-            ))
-        })?;
+    if let (Some(guide), Some(_)) = (depth_guide.as_mut(), output_mask0) {
+        rigidity = snap(guide, &rigidity)?;
     }
     Ok(PairResult {
         cam1_from_cam0,
@@ -318,6 +328,29 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         aligned,
         failure,
     })
+}
+
+/// `mask` snapped to the depth edges of its frame; a mask of another size than the
+/// frame's depth is an input error.
+fn snap(guide: &mut DepthGuide, mask: &Mask) -> Result<Mask, PairError> {
+    guide
+        .rigidity(mask)
+        .map_err(|(w, h)| size_error((w, h), mask))
+}
+
+/// A mask that is not of its frame's depth size `(w, h)`.
+fn size_error((w, h): (usize, usize), mask: &Mask) -> PairError {
+    PairError::Inputs(format!(
+        "frame t's depth is {w}×{h}, its rigidity {}×{}",
+        mask.width, mask.height
+    ))
+}
+
+/// [`snap`] at the filter's working resolution ([`DepthGuide::coarse_rigidity`]).
+fn snap_coarse(guide: &mut DepthGuide, mask: &Mask) -> Result<Mask, PairError> {
+    guide
+        .coarse_rigidity(mask)
+        .map_err(|(w, h)| size_error((w, h), mask))
 }
 
 /// The motion fields (eqs. 3-5) of a pair under a camera motion.

@@ -1,6 +1,7 @@
-//! Depth-guided clean-up of the output rigidity mask, with the guided filter of He, Sun
-//! and Tang ("Guided Image Filtering", ECCV 2010). Not in Lv et al.: it sharpens the
-//! mask the refinement stage (section 4.2) hands out.
+//! Depth-guided clean-up of a rigidity mask, with the guided filter of He, Sun and Tang
+//! ("Guided Image Filtering", ECCV 2010). Not in Lv et al.: it sharpens the network's
+//! masks in the refinement stage (section 4.2), the one the geometric check starts from
+//! and the one the stage hands out.
 //!
 //! The RTN decodes its mask at its own input size (128 × 96 for the shipped model) and has
 //! no skip connections (section 4.1), so its boundaries lag the objects by a few network
@@ -260,14 +261,13 @@ impl GuidedFilter {
         }
     }
 
-    /// The filtered `input` (the guide's size).
-    fn apply(&mut self, input: &[f32]) -> Vec<f32> {
-        let (low_input, lw, _) = downsample(input, self.width, self.height, self.factor);
-        let mean_input = self.boxes.mean(&low_input);
+    /// The window-averaged coefficients `(mean(a), mean(b))` of a low-resolution input.
+    fn coefficients(&mut self, low_input: &[f64]) -> (Vec<f64>, Vec<f64>) {
+        let mean_input = self.boxes.mean(low_input);
         let products: Vec<f64> = self
             .low_guide
             .iter()
-            .zip(&low_input)
+            .zip(low_input)
             .map(|(g, p)| g * p)
             .collect();
         let mean_product = self.boxes.mean(&products);
@@ -279,7 +279,25 @@ impl GuidedFilter {
             a.push(ai);
             b.push(mean_input[i] - ai * self.mean_guide[i]);
         }
-        let (mean_a, mean_b) = (self.boxes.mean(&a), self.boxes.mean(&b));
+        (self.boxes.mean(&a), self.boxes.mean(&b))
+    }
+
+    /// The filtered `input` at the working resolution, `mean(a) I + mean(b)` with the
+    /// subsampled guide: for a mask needed only at block precision.
+    fn apply_low(&mut self, low_input: &[f64]) -> Vec<f64> {
+        let (mean_a, mean_b) = self.coefficients(low_input);
+        mean_a
+            .iter()
+            .zip(&mean_b)
+            .zip(&self.low_guide)
+            .map(|((a, b), g)| a * g + b)
+            .collect()
+    }
+
+    /// The filtered `input` (the guide's size).
+    fn apply(&mut self, input: &[f32]) -> Vec<f32> {
+        let (low_input, lw, _) = downsample(input, self.width, self.height, self.factor);
+        let (mean_a, mean_b) = self.coefficients(&low_input);
         // Vertically first, into rows of the low resolution, then along each row.
         let mut row_a = vec![0.0; lw];
         let mut row_b = vec![0.0; lw];
@@ -314,39 +332,150 @@ fn inverse_depth(depth_m: f32) -> f32 {
     }
 }
 
-/// The binary rigidity mask (≥ 128 rigid) snapped to the depth edges of its frame:
-/// 255 = rigid, 0 = moving. `Err` gives the depth's `(width, height)` when it is not the
-/// mask's size.
+/// Frame t's inverse depth prepared as the guide of its masks: the pose stage snaps two
+/// masks of the same frame (the geometric check's start and the output), and the
+/// guide's window statistics are computed once for both.
+pub struct DepthGuide {
+    cfg: DepthGuideConfig,
+    width: usize,
+    height: usize,
+    /// The depth image's data matches its size (else every mask is refused).
+    consistent: bool,
+    /// `None` for an empty image or zero passes: masks pass through unchanged.
+    filter: Option<GuidedFilter>,
+}
+
+impl DepthGuide {
+    /// The guide of a frame with this depth image (metres; 0 or NaN = invalid).
+    pub fn new(depth_m: &DepthImage, cfg: &DepthGuideConfig) -> Self {
+        let (w, h) = (depth_m.width, depth_m.height);
+        let consistent = depth_m.data.len() == w * h;
+        let filter = (cfg.passes > 0 && w * h > 0 && consistent).then(|| {
+            let guide: Vec<f32> = depth_m.data.iter().map(|&d| inverse_depth(d)).collect();
+            let factor = cfg.subsampling(w, h);
+            GuidedFilter::new(guide, w, h, cfg.radius_px(w, h), cfg.eps_per_m2, factor)
+        });
+        Self {
+            cfg: *cfg,
+            width: w,
+            height: h,
+            consistent,
+            filter,
+        }
+    }
+
+    /// The binary rigidity mask (≥ 128 rigid) snapped to the depth edges: 255 = rigid,
+    /// 0 = moving. `Err` gives the depth's `(width, height)` when it is not the mask's
+    /// size.
+    pub fn rigidity(&mut self, rigidity: &Mask) -> Result<Mask, (usize, usize)> {
+        self.check(rigidity)?;
+        let (w, h) = (self.width, self.height);
+        let Some(filter) = self.filter.as_mut() else {
+            return Ok(rigidity.clone());
+        };
+        let mut q = binary(rigidity);
+        for _ in 0..self.cfg.passes {
+            q = filter.apply(&q);
+            for v in &mut q {
+                *v = v.clamp(0.0, 1.0);
+            }
+        }
+        let keep = small_moving_regions(rigidity, self.cfg.keep_regions_below_px(w, h));
+        let mut out = rigidity.clone();
+        for ((o, v), kept) in out.data.iter_mut().zip(&q).zip(&keep) {
+            *o = if !kept && *v >= 0.5 { 255 } else { 0 };
+        }
+        Ok(out)
+    }
+
+    /// [`DepthGuide::rigidity`] at block precision: every pass at the filter's working
+    /// resolution (the larger side at about 160 px), each block of pixels then taking its
+    /// block's decision. For a mask whose pixels are decided again afterwards (the
+    /// geometric check's start): the full-resolution output costs most of the filter.
+    pub fn coarse_rigidity(&mut self, rigidity: &Mask) -> Result<Mask, (usize, usize)> {
+        self.check(rigidity)?;
+        let (w, h) = (self.width, self.height);
+        let Some(filter) = self.filter.as_mut() else {
+            return Ok(rigidity.clone());
+        };
+        let factor = filter.factor;
+        let (mut q, lw) = rigid_fraction_per_block(rigidity, factor);
+        for _ in 0..self.cfg.passes {
+            q = filter.apply_low(&q);
+            for v in &mut q {
+                *v = v.clamp(0.0, 1.0);
+            }
+        }
+        let keep = small_moving_regions(rigidity, self.cfg.keep_regions_below_px(w, h));
+        let mut out = rigidity.clone();
+        for (y, (row, kept)) in out.data.chunks_mut(w).zip(keep.chunks(w)).enumerate() {
+            let low = &q[(y / factor) * lw..(y / factor + 1) * lw];
+            let blocks = row.chunks_mut(factor).zip(kept.chunks(factor));
+            for ((block, kept), &v) in blocks.zip(low) {
+                for (o, &kept) in block.iter_mut().zip(kept) {
+                    *o = if !kept && v >= 0.5 { 255 } else { 0 };
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// `Err` with the depth's size unless `rigidity` is of that size and the depth image
+    /// is consistent.
+    fn check(&self, rigidity: &Mask) -> Result<(), (usize, usize)> {
+        let (w, h) = (self.width, self.height);
+        let sizes_match = (rigidity.width, rigidity.height) == (w, h);
+        if self.consistent && sizes_match && rigidity.data.len() == w * h {
+            Ok(())
+        } else {
+            Err((w, h))
+        }
+    }
+}
+
+/// The fraction of rigid pixels in each `factor × factor` block (partial blocks at the
+/// right and bottom), as [`downsample`] of [`binary`] gives it in one pass over the mask;
+/// returns the blocks and their row length.
+fn rigid_fraction_per_block(rigidity: &Mask, factor: usize) -> (Vec<f64>, usize) {
+    let (w, h) = (rigidity.width, rigidity.height);
+    let (lw, lh) = (w.div_ceil(factor), h.div_ceil(factor));
+    let mut counts = vec![0u32; lw * lh];
+    for (y, row) in rigidity.data.chunks(w).enumerate() {
+        let out = &mut counts[(y / factor) * lw..(y / factor + 1) * lw];
+        for (o, block) in out.iter_mut().zip(row.chunks(factor)) {
+            *o += block.iter().filter(|&&v| is_rigid(v)).count() as u32;
+        }
+    }
+    let mut fractions = Vec::with_capacity(counts.len());
+    for (by, row) in counts.chunks(lw).enumerate() {
+        let block_h = ((by + 1) * factor).min(h) - by * factor;
+        for (bx, &c) in row.iter().enumerate() {
+            let block_w = ((bx + 1) * factor).min(w) - bx * factor;
+            fractions.push(f64::from(c) / (block_w * block_h) as f64);
+        }
+    }
+    (fractions, lw)
+}
+
+/// A mask as the filter's input: 1 = rigid, 0 = moving.
+fn binary(rigidity: &Mask) -> Vec<f32> {
+    rigidity
+        .data
+        .iter()
+        .map(|&v| if is_rigid(v) { 1.0 } else { 0.0 })
+        .collect()
+}
+
+/// One mask snapped to the depth edges of its frame ([`DepthGuide::rigidity`] with a
+/// guide made for it): 255 = rigid, 0 = moving. `Err` gives the depth's
+/// `(width, height)` when it is not the mask's size.
 pub fn depth_guided_rigidity(
     rigidity: &Mask,
     depth_m: &DepthImage,
     cfg: &DepthGuideConfig,
 ) -> Result<Mask, (usize, usize)> {
-    let (w, h) = (rigidity.width, rigidity.height);
-    depth_m.check_size((w, h))?;
-    if cfg.passes == 0 || rigidity.is_empty() {
-        return Ok(rigidity.clone());
-    }
-    let guide: Vec<f32> = depth_m.data.iter().map(|&d| inverse_depth(d)).collect();
-    let factor = cfg.subsampling(w, h);
-    let mut filter = GuidedFilter::new(guide, w, h, cfg.radius_px(w, h), cfg.eps_per_m2, factor);
-    let mut q: Vec<f32> = rigidity
-        .data
-        .iter()
-        .map(|&v| if is_rigid(v) { 1.0 } else { 0.0 })
-        .collect();
-    for _ in 0..cfg.passes {
-        q = filter.apply(&q);
-        for v in &mut q {
-            *v = v.clamp(0.0, 1.0);
-        }
-    }
-    let keep = small_moving_regions(rigidity, cfg.keep_regions_below_px(w, h));
-    let mut out = rigidity.clone();
-    for ((o, v), kept) in out.data.iter_mut().zip(&q).zip(&keep) {
-        *o = if !kept && *v >= 0.5 { 255 } else { 0 };
-    }
-    Ok(out)
+    depth_m.check_size((rigidity.width, rigidity.height))?;
+    DepthGuide::new(depth_m, cfg).rigidity(rigidity)
 }
 
 /// Per pixel: whether it belongs to a 4-connected moving region (< 128) of fewer than
@@ -584,8 +713,29 @@ mod tests {
             let all_rigid = Mask::filled(w, h, 255);
             assert_eq!(
                 depth_guided_rigidity(&all_rigid, &depth, &cfg),
-                Ok(all_rigid)
+                Ok(all_rigid.clone())
             );
+            // One guide for both masks of a frame (as the pose stage uses it) gives each
+            // exactly what a guide made for it alone gives, in either order.
+            let mut shared = DepthGuide::new(&depth, &cfg);
+            assert_eq!(shared.rigidity(&all_rigid), Ok(all_rigid.clone()));
+            assert_eq!(shared.rigidity(&mask), Ok(out.clone()));
+            assert_eq!(shared.rigidity(&all_rigid), Ok(all_rigid.clone()));
+            // At block precision: the same mask where the filter is exact (64 × 48), and
+            // at 330 × 250 the same everywhere but within a block of the depth edge.
+            let coarse = shared.coarse_rigidity(&mask).unwrap();
+            let f = cfg.subsampling(w, h);
+            for y in 0..h {
+                for x in 0..w {
+                    let near_edge =
+                        (x + f >= ox && x < ox + ow + f && y + f >= oy && y < oy + oh + f)
+                            && !(x >= ox + f && x + f < ox + ow && y >= oy + f && y + f < oy + oh);
+                    if f == 1 || !near_edge {
+                        assert_eq!(coarse.at(x, y), out.at(x, y), "{w} × {h}: ({x}, {y})");
+                    }
+                }
+            }
+            assert_eq!(shared.coarse_rigidity(&all_rigid), Ok(all_rigid));
         }
     }
 
@@ -646,6 +796,25 @@ mod tests {
         assert!(small_moving_regions(&mask, 16).iter().all(|&k| !k));
     }
 
+    /// Counting rigid pixels per block gives the block means of the binary mask exactly,
+    /// partial blocks included.
+    #[test]
+    fn rigid_fractions_are_block_means() {
+        for (w, h, factor) in [(7, 5, 1), (7, 5, 2), (11, 9, 3), (17, 13, 4)] {
+            let noise = noise(w * h, (w * h * factor) as u64);
+            let mask = Mask {
+                width: w,
+                height: h,
+                data: noise
+                    .iter()
+                    .map(|&v| if v > 0.5 { 255 } else { 0 })
+                    .collect(),
+            };
+            let (want, lw, _) = downsample(&binary(&mask), w, h, factor);
+            assert_eq!(rigid_fraction_per_block(&mask, factor), (want, lw));
+        }
+    }
+
     /// Invalid depth is a guide of 0 (far), never NaN in the output; the radius scales
     /// with the larger side; a depth of the wrong size is an error.
     #[test]
@@ -667,6 +836,17 @@ mod tests {
         assert_eq!(
             depth_guided_rigidity(&Mask::filled(8, 8, 0), &small, &cfg),
             Err((4, 8))
+        );
+        assert_eq!(
+            DepthGuide::new(&small, &cfg).rigidity(&Mask::filled(8, 8, 0)),
+            Err((4, 8))
+        );
+        // So is a depth image whose data does not match its size.
+        let mut broken = DepthImage::filled(8, 8, 1.0);
+        broken.data.pop();
+        assert_eq!(
+            DepthGuide::new(&broken, &cfg).rigidity(&Mask::filled(8, 8, 0)),
+            Err((8, 8))
         );
     }
 }
