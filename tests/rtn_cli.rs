@@ -130,7 +130,7 @@ fn shipped_model_beats_all_rigid_on_synth_high() {
 /// The output pass leaves every pair's camera motion bit-identical: it only draws the
 /// output mask. The depth guide also sharpens the mask the geometric check starts from,
 /// so it moves the camera motion, and must not make it worse: its mean EF EPE may be at
-/// most 0.02 px above the unguided run's (0.681 → 0.640 px when written). A conflicting
+/// most 0.02 px above the unguided run's (0.681 → 0.641 px when written). A conflicting
 /// flag is refused as a bad argument.
 #[test]
 fn sharper_masks_and_the_pose() {
