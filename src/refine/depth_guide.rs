@@ -349,7 +349,7 @@ impl DepthGuide {
     /// The guide of a frame with this depth image (metres; 0 or NaN = invalid).
     pub fn new(depth_m: &DepthImage, cfg: &DepthGuideConfig) -> Self {
         let (w, h) = (depth_m.width, depth_m.height);
-        let consistent = depth_m.data.len() == w * h;
+        let consistent = depth_m.check_size((w, h)).is_ok();
         let filter = (cfg.passes > 0 && w * h > 0 && consistent).then(|| {
             let guide: Vec<f32> = depth_m.data.iter().map(|&d| inverse_depth(d)).collect();
             let factor = cfg.subsampling(w, h);
@@ -423,12 +423,11 @@ impl DepthGuide {
     /// `Err` with the depth's size unless `rigidity` is of that size and the depth image
     /// is consistent.
     fn check(&self, rigidity: &Mask) -> Result<(), (usize, usize)> {
-        let (w, h) = (self.width, self.height);
-        let sizes_match = (rigidity.width, rigidity.height) == (w, h);
-        if self.consistent && sizes_match && rigidity.data.len() == w * h {
+        let size = (self.width, self.height);
+        if self.consistent && rigidity.check_size(size).is_ok() {
             Ok(())
         } else {
-            Err((w, h))
+            Err(size)
         }
     }
 }
@@ -474,7 +473,6 @@ pub fn depth_guided_rigidity(
     depth_m: &DepthImage,
     cfg: &DepthGuideConfig,
 ) -> Result<Mask, (usize, usize)> {
-    depth_m.check_size((rigidity.width, rigidity.height))?;
     DepthGuide::new(depth_m, cfg).rigidity(rigidity)
 }
 
