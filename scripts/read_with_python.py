@@ -7,6 +7,7 @@ decoded scalar fields) and, for every Image/CompressedImage message, its pixel b
 Run: $(scripts/pyenv.sh) scripts/read_with_python.py LOG.mcap OUT_DIR
 """
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -20,6 +21,9 @@ def plain(value, depth=0):
         return None
     if isinstance(value, (bytes, bytearray, memoryview)):
         return {"bytes": len(value)}
+    if isinstance(value, float) and not math.isfinite(value):
+        # JSON has no NaN or infinity; a field that is not a number reads as null.
+        return None
     if isinstance(value, (int, float, str, bool)) or value is None:
         return value
     if isinstance(value, (list, tuple)):

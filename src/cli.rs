@@ -7,6 +7,7 @@ use clap::{Args, Parser, Subcommand};
 use crate::camera::Intrinsics;
 use crate::import::DepthEncoding;
 use crate::log::{OutputCompression, RgbdOptions};
+use crate::pipeline::pair::PoseMethod;
 
 /// Per-pixel rigidity, camera motion and 3D scene flow from RGB-D logs.
 ///
@@ -451,9 +452,11 @@ pub struct PipelineArgs {
     /// and 0.01° on rendered, aliased images) would only add error.
     #[arg(long)]
     pub no_dense_alignment: bool,
-    /// Camera-motion estimator: the refinement of section 4.2, or the 3-point RANSAC baseline.
-    #[arg(long, value_enum, default_value_t = crate::pipeline::pair::PoseMethod::Refine)]
-    pub pose: crate::pipeline::pair::PoseMethod,
+    /// Camera-motion estimator: the refinement of section 4.2, the 3-point RANSAC baseline,
+    /// or the RTN's own pose unrefined (table 2's "Our RTN Pose"; needs --rigidity rtn;
+    /// its output mask is the network's, unchecked).
+    #[arg(long, value_enum, default_value_t = PoseMethod::Refine)]
+    pub pose: PoseMethod,
     /// Seed of the RANSAC baseline (the output is deterministic for a seed).
     #[arg(long, default_value_t = 0)]
     pub ransac_seed: u64,
@@ -706,6 +709,9 @@ impl PipelineArgs {
     pub fn check(&self) -> Result<(), String> {
         if self.rtn_output_size.is_some() && self.rigidity != RigidityArg::Rtn {
             return Err("--rtn-output-size needs --rigidity rtn (it sizes an RTN pass)".into());
+        }
+        if self.pose == PoseMethod::Rtn && self.rigidity != RigidityArg::Rtn {
+            return Err("--pose rtn needs --rigidity rtn (the pose is the network's)".into());
         }
         Ok(())
     }

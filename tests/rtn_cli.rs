@@ -195,3 +195,63 @@ fn sharper_masks_and_the_pose() {
     );
     assert!(!out.exists());
 }
+
+/// `--pose rtn`, the paper's "Our RTN Pose" row, on a held-out `high` log: every pair's
+/// written camera motion is the shipped network's pose for that pair, computed here from
+/// the log's frames through the library (to float rounding of the message); eval counts
+/// none of its pairs as failures (the unrefined pose is that method's estimate); the
+/// stats name the method; and it is refused without the network.
+#[test]
+fn the_network_pose_alone() {
+    use rigidflow::log::aux::{AuxMessage, AuxReader};
+    use rigidflow::log::rgbd::{scan, RgbdOptions, RgbdReader};
+    use rigidflow::log::{topics, LogReader};
+    use rigidflow::rtn::RtnModel;
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("high.mcap");
+    synth_ok(&log, ("high", "424243", "6"), ("160", "120"), &[]);
+    let report = process_and_eval(dir.path(), &log, &["--pose", "rtn"], "alone");
+    let group = all(&report);
+    assert_eq!(group["pairs"], 5);
+    assert_eq!(group["failures"], 0, "{group}");
+    let out = dir.path().join("alone.mcap");
+    let model =
+        RtnModel::load(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/rtn.safetensors"))
+            .unwrap();
+    let reader = LogReader::open(&log).unwrap();
+    let streams = scan(&reader, |_| {})
+        .unwrap()
+        .rgbd_streams(&log, &RgbdOptions::default())
+        .unwrap();
+    let frames: Vec<_> = RgbdReader::new(&reader, &streams)
+        .unwrap()
+        .map(Result::unwrap)
+        .collect();
+    let out_reader = LogReader::open(&out).unwrap();
+    let mut written = AuxReader::new(&out_reader, &[topics::CAMERA_MOTION]).unwrap();
+    for pair in frames.windows(2) {
+        let network = model.infer(&pair[0], &pair[1]).unwrap().cam1_from_cam0;
+        let Some(AuxMessage::Transform(c1)) = written
+            .take(topics::CAMERA_MOTION, pair[0].stamp_ns)
+            .unwrap()
+        else {
+            panic!("no camera motion at {}", pair[0].stamp_ns)
+        };
+        let dt_m = (c1.translation.vector - network.translation.vector).norm();
+        let dr_rad = c1.rotation.angle_to(&network.rotation);
+        assert!(dt_m < 1e-9 && dr_rad < 1e-6, "{c1} vs {network}");
+    }
+    let summary = read_with_python(&out, dir.path());
+    for stats in py_messages(&summary, "/rigidflow/stats") {
+        assert_eq!(stats["fields"]["pose_source"], "rtn", "{stats}");
+    }
+    let bad = dir.path().join("bad.mcap");
+    let run = process_run(&log, &bad, &["--rigidity", "gt", "--pose", "rtn"]);
+    assert_eq!(run.code, 2, "{}", run.stderr);
+    assert!(
+        run.stderr.contains("--pose rtn needs --rigidity rtn"),
+        "{}",
+        run.stderr
+    );
+    assert!(!bad.exists());
+}

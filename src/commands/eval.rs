@@ -18,6 +18,7 @@ use crate::log::aux::{AuxMessage, AuxReader};
 use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{topics, LogReader};
 use crate::motion;
+use crate::pipeline::pair::PoseMethod;
 
 /// The metrics of one pair.
 #[derive(Clone, Debug, Serialize)]
@@ -30,7 +31,8 @@ pub struct PairReport {
     pub non_rigid: f64,
     /// The paper's bucket of `non_rigid`.
     pub bucket: &'static str,
-    /// False when the output has no refined pose for the pair (a failure).
+    /// False when the output has no refined pose for the pair (a failure); true for the
+    /// network's own, unrefined pose (`process --pose rtn`), which is that method's estimate.
     pub refined: bool,
     /// Optical-flow EPE, pixels.
     pub flow_epe_px: Option<f64>,
@@ -212,10 +214,15 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
                 &ctx(topics::PROJECTED_SCENE_FLOW),
             )?;
             let est_rigid = mask(out.take(topics::RIGIDITY, s)?, &ctx(topics::RIGIDITY))?;
-            let refined = matches!(
-                out.take(topics::STATS, s)?,
-                Some(AuxMessage::Stats { refined: true, .. })
-            );
+            // The network's own pose (`--pose rtn`) is unrefined by design, not a failure.
+            let refined = match out.take(topics::STATS, s)? {
+                Some(AuxMessage::Stats {
+                    refined,
+                    pose_source,
+                    ..
+                }) => refined || pose_source == PoseMethod::Rtn.name(),
+                _ => false,
+            };
             let gt_ef = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &gt_c1)?;
             let gt_psf = motion::projected_scene_flow(&gt_flow, &gt_ef)?;
             let rpe = relative_pose_error(&est_c1, &gt_c1);

@@ -35,6 +35,9 @@ pub enum AuxMessage {
         residual_px: f32,
         /// False when the refinement failed and the initial pose was kept.
         refined: bool,
+        /// How the pose was estimated (`PairStats.pose_source`: `refine`, `ransac`, `rtn`,
+        /// with `+direct` where the dense alignment's pose was kept).
+        pose_source: String,
     },
 }
 
@@ -118,6 +121,7 @@ impl AuxReader {
                         inliers: m.inliers,
                         residual_px: m.residual_px,
                         refined: m.refined,
+                        pose_source: m.pose_source.into_owned(),
                     },
                 ))
             }

@@ -17,6 +17,10 @@ pub enum PoseMethod {
     Refine,
     /// 3-point RANSAC on the 3D-3D correspondences, refined on its inliers (baseline).
     Ransac,
+    /// The RTN's own camera motion (section 4.1), unrefined and unaligned: table 2's
+    /// "Our RTN Pose" row. The output mask is the network's, thresholded and snapped to
+    /// the depth edges; nothing checks it against a motion.
+    Rtn,
 }
 
 impl PoseMethod {
@@ -25,6 +29,7 @@ impl PoseMethod {
         match self {
             PoseMethod::Refine => "refine",
             PoseMethod::Ransac => "ransac",
+            PoseMethod::Rtn => "rtn",
         }
     }
 }
@@ -146,7 +151,8 @@ pub struct PairResult {
     pub residual_px: f64,
     /// Iterations run.
     pub iterations: usize,
-    /// False when the pose stage failed and `init` was kept; `failure` says why.
+    /// False when the camera motion is `init`: the pose stage failed (`failure` says why)
+    /// or the method is [`PoseMethod::Rtn`], whose estimate `init` is.
     pub refined: bool,
     /// True when the dense alignment ran and its pose was kept (see [`refine::direct`]).
     pub aligned: bool,
@@ -171,6 +177,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         (Some(guide), Some(_)) => Some(DepthGuide::new(&f0.depth_m, guide)),
         _ => None,
     };
+    if cfg.method == PoseMethod::Rtn {
+        return network_pair(cfg, inputs, depth_guide.as_mut());
+    }
     let mut refine_input = RefineInput::new(
         f0.intrinsics,
         &f0.depth_m,
@@ -181,8 +190,11 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     refine_input.rigidity0 = inputs.rigidity0;
     refine_input.rigidity1 = inputs.rigidity1;
     let run = |input: &RefineInput| match cfg.method {
-        PoseMethod::Refine => refine::refine_camera_motion(&cfg.refine, input, &inputs.init),
         PoseMethod::Ransac => refine::ransac_camera_motion(&cfg.refine, &cfg.ransac, input),
+        // `PoseMethod::Rtn` returned above.
+        PoseMethod::Refine | PoseMethod::Rtn => {
+            refine::refine_camera_motion(&cfg.refine, input, &inputs.init)
+        }
     };
     let mut result = run(&refine_input);
     let mut rigidity_dropped = None;
@@ -309,9 +321,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     };
     // The output is binary: the check set what the geometry decides, the rest is the
     // network's graded call, thresholded where it is calibrated.
-    for v in &mut rigidity.data {
-        *v = if *v >= cfg.output_rigid_from { 255 } else { 0 };
-    }
+    binarize(&mut rigidity, cfg.output_rigid_from);
     // Its boundaries, blurred at the network's resolution, moved to the depth edges.
     if let (Some(guide), Some(_)) = (depth_guide.as_mut(), output_mask0) {
         rigidity = snap(guide, &rigidity)?;
@@ -328,6 +338,46 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         aligned,
         failure,
     })
+}
+
+/// The pair with the network's own camera motion ([`PoseMethod::Rtn`]): no refinement,
+/// no alignment, no check; the output mask is the network's, thresholded where the full
+/// path thresholds what its check leaves undecided, and snapped to the depth edges.
+fn network_pair(
+    cfg: &PoseConfig,
+    inputs: &PairInputs,
+    depth_guide: Option<&mut DepthGuide>,
+) -> Result<PairResult, PairError> {
+    let motion = compose(inputs, &inputs.init)?;
+    let f0 = inputs.frame0;
+    let mut rigidity = match inputs.rigidity0 {
+        Some(mask0) => inputs.output_rigidity0.unwrap_or(mask0).clone(),
+        None => Mask::filled(f0.color.width, f0.color.height, 255),
+    };
+    binarize(&mut rigidity, cfg.output_rigid_from);
+    if let Some(guide) = depth_guide {
+        rigidity = snap(guide, &rigidity)?;
+    }
+    Ok(PairResult {
+        cam1_from_cam0: inputs.init,
+        motion,
+        rigidity,
+        points_used: 0,
+        inliers: 0,
+        residual_px: f64::NAN,
+        iterations: 0,
+        // Not a failure: this method's estimate is the network's.
+        refined: false,
+        aligned: false,
+        failure: None,
+    })
+}
+
+/// `mask` made binary: 255 from `rigid_from` up, else 0.
+fn binarize(mask: &mut Mask, rigid_from: u8) {
+    for v in &mut mask.data {
+        *v = if *v >= rigid_from { 255 } else { 0 };
+    }
 }
 
 /// `mask` snapped to the depth edges of its frame; a mask of another size than the
@@ -482,6 +532,47 @@ mod tests {
             "{static_kept} of {static_px} static pixels rigid"
         );
         assert!(agree as f64 > 0.85 * n, "agreement {}", agree as f64 / n);
+    }
+
+    /// `PoseMethod::Rtn` keeps the network's pose exactly (an off-by-a-centimetre `init`
+    /// stays off: nothing refines it), composes the motion fields from it, and outputs the
+    /// network's mask thresholded at `output_rigid_from`, unchecked; it is not a failure.
+    #[test]
+    fn the_network_pose_is_kept_unrefined() {
+        let (steps, f0, f1) = mid_synth_pair();
+        let gt = steps[0].pair.as_ref().unwrap();
+        let mut graded = steps[0].frame.rigidity.clone();
+        for (i, v) in graded.data.iter_mut().enumerate() {
+            *v = [0, 80, 100, 255][i % 4];
+        }
+        let off = Se3::translation(0.01, 0.0, 0.0) * gt.cam1_from_cam0;
+        let inputs = PairInputs {
+            frame0: &f0,
+            frame1: &f1,
+            forward_flow: &gt.optical_flow,
+            backward_flow: &gt.optical_flow_backward,
+            rigidity0: Some(&graded),
+            rigidity1: Some(&graded),
+            output_rigidity0: None,
+            init: off,
+        };
+        let pose = PoseConfig {
+            method: PoseMethod::Rtn,
+            verify: Some(VerifyConfig::default()),
+            ..PoseConfig::default()
+        };
+        let result = estimate_pair(&pose, &inputs).unwrap();
+        assert_eq!(result.cam1_from_cam0, off);
+        assert!(!result.refined && !result.aligned && result.failure.is_none());
+        let ego = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &off).unwrap();
+        assert_eq!(result.motion.ego_motion_flow.data, ego.data);
+        let want: Vec<u8> = (0..graded.data.len())
+            .map(|i| [0, 0, 255, 255][i % 4])
+            .collect();
+        assert_eq!(
+            result.rigidity.data, want,
+            "the network's mask at 90, unchecked"
+        );
     }
 
     /// The output mask thresholds a graded rigidity at `output_rigid_from`, the pose at
