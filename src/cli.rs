@@ -580,11 +580,16 @@ pub struct StageArgs {
 /// `rigidflow eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// A log written by `rigidflow process`.
-    pub output: PathBuf,
-    /// The log with ground truth (/gt/* and the RGB-D stream), e.g. from `rigidflow synth`.
-    #[arg(long, value_name = "GT.mcap")]
-    pub gt: PathBuf,
+    /// Logs written by `rigidflow process`. With several, each is scored against its own
+    /// --gt and the groups pool the pairs of all of them (the paper's tables over a test
+    /// split); a table per log follows.
+    #[arg(value_name = "OUT.mcap", required = true, num_args = 1..)]
+    pub outputs: Vec<PathBuf>,
+    /// The log with ground truth (/gt/* and the RGB-D stream), e.g. from `rigidflow
+    /// synth`: one per output, in the same order (`--gt A.mcap B.mcap` or `--gt A.mcap
+    /// --gt B.mcap`).
+    #[arg(long, value_name = "GT.mcap", required = true, num_args = 1..)]
+    pub gt: Vec<PathBuf>,
     /// Print the per-pair and grouped metrics as JSON instead of tables.
     #[arg(long)]
     pub json: bool,
@@ -702,6 +707,23 @@ fn value_name<T: clap::ValueEnum>(v: &T) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_string())
         .unwrap_or_default()
+}
+
+impl EvalArgs {
+    /// The combinations clap cannot check: `Err` says what is wrong (bad arguments).
+    pub fn check(&self) -> Result<(), String> {
+        if self.outputs.len() != self.gt.len() {
+            return Err(format!(
+                "{} output logs but {} --gt logs: give one ground truth per output, in order",
+                self.outputs.len(),
+                self.gt.len()
+            ));
+        }
+        if self.outputs.len() > 1 && self.viz.wants_recording() {
+            return Err("--rrd, --connect and --spawn record one log: give one output".into());
+        }
+        Ok(())
+    }
 }
 
 impl PipelineArgs {

@@ -16,7 +16,11 @@ fn main() -> ExitCode {
         Some(Command::Stage(a)) => Some(&a.pipeline),
         _ => None,
     };
-    if let Some(Err(why)) = pipeline.map(|p| p.check()) {
+    let check = match &cli.command {
+        Some(Command::Eval(a)) => a.check(),
+        _ => pipeline.map_or(Ok(()), |p| p.check()),
+    };
+    if let Err(why) = check {
         // A bad combination of arguments: clap's message and exit code (2).
         Cli::command()
             .error(clap::error::ErrorKind::ArgumentConflict, why)

@@ -13,15 +13,26 @@ fn synth(out: &Path, preset: &str, seed: &str) {
 /// Oracle flow and rigidity: C1 within 1 mm and 0.01° of the truth on every pair, and
 /// the ego-motion flow matches the ground truth to < 0.05 px (the refine check's bounds),
 /// in every non-rigid bucket.
+///
+/// `eval` of the three logs at once pools their pairs: each log's own means are those of
+/// its single-log eval, every pair comes back tagged with its log, the pooled "all" is
+/// the mean over all 12 pairs, and one --gt short is a bad argument.
 #[test]
 fn oracle_mode_recovers_the_camera_motion() {
     let dir = tempfile::tempdir().unwrap();
+    let mut files = Vec::new();
+    let mut single = Vec::new();
     for preset in ["low", "mid", "high"] {
         let gt = dir.path().join(format!("{preset}.mcap"));
         let out = dir.path().join(format!("{preset}-out.mcap"));
         synth(&gt, preset, "21");
         process_ok(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
         let r = eval(&out, &gt);
+        single.push(all(&r).clone());
+        files.push((
+            out.to_str().unwrap().to_string(),
+            gt.to_str().unwrap().to_string(),
+        ));
         let a = all(&r);
         assert_eq!(a["pairs"], 4);
         assert_eq!(a["failures"], 0, "{preset}");
@@ -36,6 +47,35 @@ fn oracle_mode_recovers_the_camera_motion() {
             assert!(p["rigidity_mean_iou"].as_f64().unwrap() > 0.999);
         }
     }
+    let outs: Vec<&str> = files.iter().map(|(o, _)| o.as_str()).collect();
+    let gts: Vec<&str> = files.iter().map(|(_, g)| g.as_str()).collect();
+    let run = rigidflow(&[&["eval"], &outs[..], &["--gt"], &gts[..], &["--json"]].concat());
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    let pooled: serde_json::Value = serde_json::from_str(&run.stdout).unwrap();
+    let logs = pooled["logs"].as_array().unwrap();
+    assert_eq!(logs.len(), 3);
+    for (i, (log, alone)) in logs.iter().zip(&single).enumerate() {
+        assert_eq!(log["output"], outs[i]);
+        assert_eq!(&log["all"], alone, "log {i}");
+    }
+    let pairs = pooled["pairs"].as_array().unwrap();
+    let tags: Vec<u64> = pairs.iter().map(|p| p["log"].as_u64().unwrap()).collect();
+    assert_eq!(tags, [0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2]);
+    let ef: f64 = pairs
+        .iter()
+        .map(|p| p["ef_epe_px"].as_f64().unwrap())
+        .sum::<f64>()
+        / 12.0;
+    let pooled_all = all(&pooled);
+    assert_eq!(pooled_all["pairs"], 12);
+    assert!((pooled_all["ef_epe_px"].as_f64().unwrap() - ef).abs() < 1e-12);
+    let run = rigidflow(&[&["eval"], &outs[..], &["--gt"], &gts[..2]].concat());
+    assert_eq!(run.code, 2, "{}", run.stderr);
+    assert!(
+        run.stderr.contains("one ground truth per output"),
+        "{}",
+        run.stderr
+    );
 }
 
 /// With exact flow, "refine only" (no rigidity) is clearly worse than oracle rigidity on a scene where

@@ -1,5 +1,6 @@
-//! `rigidflow eval OUT.mcap --gt GT.mcap`: the paper's metrics (section 6.1, tables 1-3)
-//! per pair and grouped by the non-rigid buckets (< 10 %, 10-40 %, > 40 %): optical-flow
+//! `rigidflow eval OUT.mcap... --gt GT.mcap...`: the paper's metrics (section 6.1, tables
+//! 1-3) per pair and grouped by the non-rigid buckets (< 10 %, 10-40 %, > 40 %), pooled
+//! over every log given (a test split of several sequences) and per log: optical-flow
 //! EPE, ego-motion flow (EF) EPE, projected scene flow (PSF) EPE, RPE(t) in metres and
 //! RPE(r) in degrees, rigidity mean IoU, and failures (pairs without a refined pose).
 //!
@@ -23,6 +24,8 @@ use crate::pipeline::pair::PoseMethod;
 /// The metrics of one pair.
 #[derive(Clone, Debug, Serialize)]
 pub struct PairReport {
+    /// Index of the pair's log in [`EvalReport::logs`] (the order of the outputs).
+    pub log: usize,
     /// Pair index (0-based, in the ground truth's frame order).
     pub pair: usize,
     /// Frame t's stamp.
@@ -78,12 +81,34 @@ pub struct GroupReport {
 /// The whole report.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
-    /// Per pair.
+    /// Per pair, log by log.
     pub pairs: Vec<PairReport>,
-    /// Grouped by bucket, then all.
+    /// Grouped by bucket, then all: the pairs of every log pooled.
     pub groups: Vec<GroupReport>,
-    /// Ground-truth pairs that the output does not have.
+    /// Per log: its files and the means over its own pairs.
+    pub logs: Vec<LogReport>,
+    /// Ground-truth pairs that the outputs do not have, over every log.
     pub missing_pairs: usize,
+}
+
+/// One output log and its ground truth.
+#[derive(Clone, Debug, Serialize)]
+pub struct LogReport {
+    /// The output log.
+    pub output: String,
+    /// Its ground-truth log.
+    pub gt: String,
+    /// The means over its pairs (group "all" of this log alone).
+    pub all: GroupReport,
+    /// Ground-truth pairs this output does not have.
+    pub missing_pairs: usize,
+}
+
+/// The pairs of one log, scored.
+struct LogPairs {
+    pairs: Vec<PairReport>,
+    missing: usize,
+    missing_buckets: [usize; BUCKETS.len()],
 }
 
 const BUCKETS: [&str; 3] = ["NR < 10%", "NR 10-40%", "NR > 40%"];
@@ -143,9 +168,59 @@ fn pose(m: Option<AuxMessage>, what: &str) -> anyhow::Result<crate::camera::Se3>
     }
 }
 
-/// Computes the report.
+/// Computes the report: each output against its ground truth, then the groups over all.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
-    let gt_reader = LogReader::open(&args.gt)?;
+    anyhow::ensure!(
+        args.outputs.len() == args.gt.len(),
+        "{} outputs but {} ground-truth logs",
+        args.outputs.len(),
+        args.gt.len()
+    );
+    let (mut pairs, mut logs, mut missing_buckets) = (Vec::new(), Vec::new(), [0; 3]);
+    let files = args.outputs.iter().zip(&args.gt);
+    for (log, (output, gt)) in files.enumerate() {
+        let scored = evaluate_log(log, output, gt, &args.stream)
+            .with_context(|| format!("scoring {} against {}", output.display(), gt.display()))?;
+        for (all, here) in missing_buckets.iter_mut().zip(scored.missing_buckets) {
+            *all += here;
+        }
+        logs.push(LogReport {
+            output: output.display().to_string(),
+            gt: gt.display().to_string(),
+            all: group(
+                "all",
+                &scored.pairs.iter().collect::<Vec<_>>(),
+                scored.missing,
+            ),
+            missing_pairs: scored.missing,
+        });
+        pairs.extend(scored.pairs);
+    }
+    let missing = logs.iter().map(|l| l.missing_pairs).sum();
+    let mut groups = Vec::new();
+    for (i, b) in BUCKETS.iter().enumerate() {
+        let members: Vec<&PairReport> = pairs.iter().filter(|p| p.bucket == *b).collect();
+        if !members.is_empty() || missing_buckets[i] > 0 {
+            groups.push(group(b, &members, missing_buckets[i]));
+        }
+    }
+    groups.push(group("all", &pairs.iter().collect::<Vec<_>>(), missing));
+    Ok(EvalReport {
+        pairs,
+        groups,
+        logs,
+        missing_pairs: missing,
+    })
+}
+
+/// Scores one output log against its ground truth; its pairs carry `log`.
+fn evaluate_log(
+    log: usize,
+    output: &std::path::Path,
+    gt_path: &std::path::Path,
+    stream: &crate::cli::StreamArgs,
+) -> anyhow::Result<LogPairs> {
+    let gt_reader = LogReader::open(gt_path)?;
     let gt_scan = scan(&gt_reader, |_| {})?;
     if let Some(e) = gt_scan.damage {
         return Err(e).context("the ground-truth log is damaged");
@@ -158,10 +233,10 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         anyhow::ensure!(
             gt_scan.topics.iter().any(|x| x.topic == t),
             "{}: no ground truth on {t}; logs made by `rigidflow synth` have it",
-            args.gt.display()
+            gt_path.display()
         );
     }
-    let streams = gt_scan.rgbd_streams(&args.gt, &args.stream.options(None))?;
+    let streams = gt_scan.rgbd_streams(gt_path, &stream.options(None))?;
     let mut gt = AuxReader::new(
         &gt_reader,
         &[
@@ -170,7 +245,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             topics::GT_CAMERA_MOTION,
         ],
     )?;
-    let out_reader = LogReader::open(&args.output)?;
+    let out_reader = LogReader::open(output)?;
     let out_topics = [
         topics::OPTICAL_FLOW,
         topics::EGO_FLOW,
@@ -227,6 +302,7 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
             let gt_psf = motion::projected_scene_flow(&gt_flow, &gt_ef)?;
             let rpe = relative_pose_error(&est_c1, &gt_c1);
             pairs.push(PairReport {
+                log,
                 pair: pairs.len() + missing,
                 stamp_ns: s,
                 non_rigid,
@@ -244,18 +320,10 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
         prev = Some(frame);
     }
-    let mut groups = Vec::new();
-    for (i, b) in BUCKETS.iter().enumerate() {
-        let members: Vec<&PairReport> = pairs.iter().filter(|p| p.bucket == *b).collect();
-        if !members.is_empty() || missing_buckets[i] > 0 {
-            groups.push(group(b, &members, missing_buckets[i]));
-        }
-    }
-    groups.push(group("all", &pairs.iter().collect::<Vec<_>>(), missing));
-    Ok(EvalReport {
+    Ok(LogPairs {
         pairs,
-        groups,
-        missing_pairs: missing,
+        missing,
+        missing_buckets,
     })
 }
 
@@ -267,7 +335,47 @@ fn e(v: Option<f64>) -> String {
     v.map_or_else(|| "-".to_string(), |x| format!("{x:.3e}"))
 }
 
-/// Runs `eval`.
+/// The grouped means, one row per `(name, group)`, names right-aligned in a column as
+/// wide as the longest.
+fn print_groups(title: &str, rows: &[(String, &GroupReport)]) {
+    let w = rows
+        .iter()
+        .map(|(name, _)| name.chars().count())
+        .chain([title.len(), 10])
+        .max()
+        .unwrap_or(10);
+    println!(
+        "{:>w$}  {:>5}  {:>8}  {:>7}  {:>8}  {:>8}  {:>8}  {:>10}  {:>10}  {:>9}  {:>7}",
+        title,
+        "pairs",
+        "failures",
+        "NR %",
+        "flow EPE",
+        "EF EPE",
+        "PSF EPE",
+        "RPE(t) m",
+        "max RPE(t)",
+        "RPE(r) °",
+        "IoU"
+    );
+    for (name, g) in rows {
+        println!(
+            "{:>w$}  {:>5}  {:>8}  {:>7}  {:>8}  {:>8}  {:>8}  {:>10}  {:>10}  {:>9}  {:>7}",
+            name,
+            g.pairs,
+            g.failures,
+            f(g.non_rigid.map(|x| x * 100.0), 2),
+            f(g.flow_epe_px, 4),
+            f(g.ef_epe_px, 4),
+            f(g.psf_epe_px, 4),
+            e(g.rpe_t_m),
+            e(g.rpe_t_max_m),
+            e(g.rpe_r_deg),
+            f(g.rigidity_mean_iou, 3)
+        );
+    }
+}
+
 /// The per-pair metrics as `stats/eval/*` time series on the pair timeline.
 fn log_to_rerun(rec: crate::viz::Recorder, report: &EvalReport) -> anyhow::Result<()> {
     for p in &report.pairs {
@@ -291,6 +399,7 @@ fn log_to_rerun(rec: crate::viz::Recorder, report: &EvalReport) -> anyhow::Resul
     Ok(())
 }
 
+/// Runs `eval`: scores, records (one log only), prints tables or JSON.
 pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let report = evaluate(args)?;
     if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
@@ -300,13 +409,31 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(Outcome::Complete);
     }
+    let several = report.logs.len() > 1;
+    let log_column = |log: usize| {
+        if several {
+            format!("{log:>3}  ")
+        } else {
+            String::new()
+        }
+    };
     println!(
-        "{:>5}  {:>7}  {:>9}  {:>8}  {:>8}  {:>8}  {:>10}  {:>9}  {:>7}  refined",
-        "pair", "NR %", "bucket", "flow", "EF", "PSF", "RPE(t) m", "RPE(r) °", "IoU"
+        "{}{:>5}  {:>7}  {:>9}  {:>8}  {:>8}  {:>8}  {:>10}  {:>9}  {:>7}  refined",
+        if several { "log  " } else { "" },
+        "pair",
+        "NR %",
+        "bucket",
+        "flow",
+        "EF",
+        "PSF",
+        "RPE(t) m",
+        "RPE(r) °",
+        "IoU"
     );
     for p in &report.pairs {
         println!(
-            "{:>5}  {:>7.2}  {:>9}  {:>8}  {:>8}  {:>8}  {:>10.3e}  {:>9.3e}  {:>7}  {}",
+            "{}{:>5}  {:>7.2}  {:>9}  {:>8}  {:>8}  {:>8}  {:>10.3e}  {:>9.3e}  {:>7}  {}",
+            log_column(p.log),
             p.pair,
             p.non_rigid * 100.0,
             p.bucket,
@@ -320,41 +447,23 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
         );
     }
     println!();
-    println!(
-        "{:>10}  {:>5}  {:>8}  {:>7}  {:>8}  {:>8}  {:>8}  {:>10}  {:>10}  {:>9}  {:>7}",
-        "group",
-        "pairs",
-        "failures",
-        "NR %",
-        "flow EPE",
-        "EF EPE",
-        "PSF EPE",
-        "RPE(t) m",
-        "max RPE(t)",
-        "RPE(r) °",
-        "IoU"
-    );
-    for g in &report.groups {
-        println!(
-            "{:>10}  {:>5}  {:>8}  {:>7}  {:>8}  {:>8}  {:>8}  {:>10}  {:>10}  {:>9}  {:>7}",
-            g.group,
-            g.pairs,
-            g.failures,
-            f(g.non_rigid.map(|x| x * 100.0), 2),
-            f(g.flow_epe_px, 4),
-            f(g.ef_epe_px, 4),
-            f(g.psf_epe_px, 4),
-            e(g.rpe_t_m),
-            e(g.rpe_t_max_m),
-            e(g.rpe_r_deg),
-            f(g.rigidity_mean_iou, 3)
-        );
+    let groups: Vec<(String, &GroupReport)> =
+        report.groups.iter().map(|g| (g.group.clone(), g)).collect();
+    print_groups("group", &groups);
+    if several {
+        println!();
+        let logs: Vec<(String, &GroupReport)> = report
+            .logs
+            .iter()
+            .enumerate()
+            .map(|(i, l)| (format!("{i}: {}", l.output), &l.all))
+            .collect();
+        print_groups("log", &logs);
     }
-    if report.missing_pairs > 0 {
+    for l in report.logs.iter().filter(|l| l.missing_pairs > 0) {
         eprintln!(
-            "rigidflow: {} ground-truth pairs are missing from {}",
-            report.missing_pairs,
-            args.output.display()
+            "rigidflow: {} ground-truth pairs of {} are missing from {}",
+            l.missing_pairs, l.gt, l.output
         );
     }
     Ok(Outcome::Complete)
