@@ -1,6 +1,7 @@
 //! `rigidflow process` on the real Sintel pair (`../shared/data/sintel-market_5`, frames
 //! 11 → 12) against evidence that does not come from rigidflow: the image motion of the far
-//! static background, found by brute-force block matching of the two PNGs.
+//! static background, found by brute-force block matching of the two PNGs, and Sintel's
+//! own camera data one frame earlier.
 
 mod common;
 use common::*;
@@ -19,6 +20,69 @@ const REFERENCE_CAM1_FROM_CAM0: [[f64; 4]; 3] = [
     [-0.01937608, 0.9995287, 0.02381045, -0.05028503],
     [0.01127512, -0.02359496, 0.99965802, 0.44513745],
 ];
+
+/// Sintel's camera extrinsics (world → camera, row-major 3 × 4) of market_5 frames 10 and
+/// 11, from the `camdata_left/frame_0010.cam` and `frame_0011.cam` that the authors'
+/// repository (NVlabs/learningrigidity, `data/market_5/`) ships beside this pair's images:
+/// the nearest ground-truth camera motion there is for it (frame 12's is not shipped).
+const SINTEL_WORLD_TO_CAMERA_10: [[f64; 4]; 3] = [
+    [
+        -0.9547271635972746,
+        0.29735313873353003,
+        -0.008778188502784135,
+        7.489124323820145,
+    ],
+    [
+        -0.0012813777013689174,
+        -0.03361857003121402,
+        -0.9994339934228811,
+        0.7882128504799435,
+    ],
+    [
+        -0.29747998586253194,
+        -0.9541755010274834,
+        0.03247758464946544,
+        -26.658490307551965,
+    ],
+];
+const SINTEL_WORLD_TO_CAMERA_11: [[f64; 4]; 3] = [
+    [
+        -0.9540602497539686,
+        0.2994849623973105,
+        -0.008829830744389772,
+        7.51143949895767,
+    ],
+    [
+        -0.002563017695698768,
+        -0.037627344477593035,
+        -0.9992885705137163,
+        0.6694220719290149,
+    ],
+    [
+        -0.29960417255478866,
+        -0.9533586828792422,
+        0.036666338151808524,
+        -26.48788207293372,
+    ],
+];
+
+/// A row-major 3 × 4 `[R | t]` as an isometry.
+fn isometry(m: &[[f64; 4]; 3]) -> nalgebra::Isometry3<f64> {
+    let r = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
+    let rotation = nalgebra::UnitQuaternion::from_matrix(&r);
+    nalgebra::Isometry3::from_parts(
+        nalgebra::Vector3::new(m[0][3], m[1][3], m[2][3]).into(),
+        rotation,
+    )
+}
+
+/// Distance of two camera motions: translation in metres, rotation in degrees.
+fn pose_distance(a: &nalgebra::Isometry3<f64>, b: &nalgebra::Isometry3<f64>) -> (f64, f64) {
+    (
+        (a.translation.vector - b.translation.vector).norm(),
+        a.rotation.angle_to(&b.rotation).to_degrees(),
+    )
+}
 
 fn luma(path: &Path) -> Vec<f64> {
     let rgb = image::open(path).unwrap().into_rgb8();
@@ -94,6 +158,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// and they move 6-10 px. So the "within 1° and 2 cm of the reference" cannot be
 /// met by a pose that explains these frames with these intrinsics; this test holds the
 /// pose to the images instead.
+///
+/// The camera's own motion one frame earlier, from Sintel's camera data (frames 10 → 11),
+/// is 0.16 m forward and 0.27°. Its ego-motion flow on the same background points is within
+/// 3 px of the block match (1.6 px median when written): the camera moves smoothly, so it
+/// stands in for the missing frame-12 data. The pose `process` estimates for 11 → 12 is
+/// within 1 cm and 0.2° of it (2.5 mm and 0.08° when written), the reference's 29 cm and
+/// 1.7° away.
 #[test]
 fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_not() {
     let dir = tempfile::tempdir().unwrap();
@@ -120,8 +191,8 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
         luma(&si.join("frame_0012.png")),
     );
     let depth = dpt(&si.join("frame_0011.dpt"));
-    let t = REFERENCE_CAM1_FROM_CAM0;
-    let reference_ego = |x: usize, y: usize| {
+    // The ego-motion flow at (x, y) of a camera motion given as a row-major 3 × 4.
+    let ego_of = |t: &[[f64; 4]; 3], x: usize, y: usize| {
         let z = depth[y * W + x] as f64;
         let p = [(x as f64 - CX) / FX * z, (y as f64 - CY) / FX * z, z];
         let q: Vec<f64> = t
@@ -133,6 +204,11 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
             q[1] / q[2] * FX + CY - y as f64,
         )
     };
+    let sintel =
+        isometry(&SINTEL_WORLD_TO_CAMERA_11) * isometry(&SINTEL_WORLD_TO_CAMERA_10).inverse();
+    let m = sintel.to_homogeneous();
+    let sintel_rows: [[f64; 4]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]));
+    let mut earlier = Vec::new();
     let (mut ours, mut reference) = (Vec::new(), Vec::new());
     for y in (20..200).step_by(16) {
         for x in (20..560).step_by(16) {
@@ -147,16 +223,45 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
             let i = (y * W + x) * 2;
             let (ex, ey) = (ego[i] as f64, ego[i + 1] as f64);
             ours.push((ex - mx).hypot(ey - my));
-            let (rx, ry) = reference_ego(x, y);
+            let (rx, ry) = ego_of(&REFERENCE_CAM1_FROM_CAM0, x, y);
             reference.push((rx - mx).hypot(ry - my));
+            let (sx, sy) = ego_of(&sintel_rows, x, y);
+            earlier.push((sx - mx).hypot(sy - my));
         }
     }
     assert!(ours.len() >= 40, "{} matched background points", ours.len());
     let closest_reference = reference.iter().copied().fold(f64::INFINITY, f64::min);
-    let (ours, reference) = (median(ours), median(reference));
+    let (ours, reference, earlier) = (median(ours), median(reference), median(earlier));
     assert!(ours < 1.5, "median |ego flow − block match| {ours:.2} px");
     assert!(
         reference > 15.0 && closest_reference > 10.0,
         "the reference pose's ego flow is {reference:.1} px from the block match (median), {closest_reference:.1} at best"
+    );
+    assert!(
+        earlier < 3.0,
+        "Sintel's motion of frames 10 → 11 is {earlier:.2} px from this pair's background motion"
+    );
+
+    let c1 = &py_messages(&summary, "/rigidflow/camera_motion")[0]["fields"]["transform"];
+    let value = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
+    let (tr, q) = (&c1["translation"], &c1["rotation"]);
+    let estimated = nalgebra::Isometry3::from_parts(
+        nalgebra::Vector3::new(value(tr, "x"), value(tr, "y"), value(tr, "z")).into(),
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            value(q, "w"),
+            value(q, "x"),
+            value(q, "y"),
+            value(q, "z"),
+        )),
+    );
+    let (dt_m, dr_deg) = pose_distance(&estimated, &sintel);
+    assert!(
+        dt_m < 0.01 && dr_deg < 0.2,
+        "{dt_m:.4} m, {dr_deg:.3}° from Sintel's camera motion of frames 10 → 11"
+    );
+    let (ref_dt_m, ref_dr_deg) = pose_distance(&isometry(&REFERENCE_CAM1_FROM_CAM0), &sintel);
+    assert!(
+        ref_dt_m > 0.2 && ref_dr_deg > 1.0,
+        "{ref_dt_m:.3} m, {ref_dr_deg:.2}°"
     );
 }
