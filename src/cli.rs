@@ -680,6 +680,13 @@ pub struct TrainArgs {
     /// validation).
     #[arg(long, value_name = "N", default_value_t = 24)]
     pub validation_pairs: usize,
+    /// Do not train: validate this model on the fixed validation set that the other
+    /// settings make (--seed, --pairs, --frame-intervals, --static-camera-fraction and
+    /// --validation-pairs, as a run with them validates; the network's shape and input
+    /// size come from the model) and print the report. With the defaults, the shipped
+    /// model's own validation set.
+    #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "resume")]
+    pub validate: Option<PathBuf>,
 }
 
 /// A size `WxH` in pixels, both sides at least 1.

@@ -187,12 +187,7 @@ pub fn rigidity_score(
             counts[usize::from(is_rigid(g))][usize::from(is_rigid(e))] += 1;
         }
     }
-    let iou = |c: usize| {
-        let inter = counts[c][c];
-        let union = counts[c][0] + counts[c][1] + counts[1 - c][c];
-        (union > 0).then(|| inter as f64 / union as f64)
-    };
-    let (iou_rigid, iou_moving) = (iou(1), iou(0));
+    let (iou_rigid, iou_moving) = class_ious(&counts);
     let defined: Vec<f64> = [iou_rigid, iou_moving].into_iter().flatten().collect();
     let pixels = counts.iter().flatten().sum::<usize>();
     Ok(RigidityScore {
@@ -202,6 +197,17 @@ pub fn rigidity_score(
         accuracy: (pixels > 0).then(|| (counts[0][0] + counts[1][1]) as f64 / pixels as f64),
         pixels,
     })
+}
+
+/// The rigid- and moving-class IoUs `(rigid, moving)` of a confusion matrix
+/// `counts[truth][estimate]` (index 1 = rigid): intersection over union, `None` for a
+/// class that neither the truth nor the estimate holds.
+pub fn class_ious(counts: &[[usize; 2]; 2]) -> (Option<f64>, Option<f64>) {
+    let iou = |c: usize| {
+        let union = counts[c][0] + counts[c][1] + counts[1 - c][c];
+        (union > 0).then(|| counts[c][c] as f64 / union as f64)
+    };
+    (iou(1), iou(0))
 }
 
 /// The metrics of one frame pair; `None` where that metric was not evaluated.

@@ -42,6 +42,23 @@ fn train_then_process_with_the_model() {
     ]);
     assert_eq!(run.code, 0, "{}", run.stderr);
     assert!(model.metadata().unwrap().len() > 1000);
+    // `train --validate` scores the written model on the run's own validation set (the
+    // network's size from the model): the same figures as the run's final validation.
+    let last = |text: &str| -> String {
+        let line = text.lines().rfind(|l| l.contains("validation of")).unwrap();
+        line.split_once("validation of").unwrap().1.to_string()
+    };
+    let at_the_end = last(&run.stderr);
+    let validated = rigidflow(&[
+        "train",
+        "--validate",
+        model.to_str().unwrap(),
+        "--pairs",
+        "4",
+    ]);
+    assert_eq!(validated.code, 0, "{}", validated.stderr);
+    assert_eq!(last(&validated.stdout), at_the_end);
+    assert!(at_the_end.contains("pooled over pixels"), "{at_the_end}");
     let log = dir.path().join("s.mcap");
     let run = rigidflow(&[
         "synth",

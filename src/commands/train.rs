@@ -11,8 +11,10 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::TrainArgs;
+use crate::rtn::validate::{evaluate, validation_set};
 use crate::rtn::{
-    load_checkpoint, train_with, RtnConfig, TrainConfig, TrainEvent, TrainOptions, ValidationReport,
+    load_checkpoint, train_with, RtnConfig, RtnModel, TrainConfig, TrainEvent, TrainOptions,
+    ValidationReport,
 };
 
 /// The checkpoint folder: `--checkpoint-dir`, else the output with extension `.ckpt`.
@@ -22,20 +24,31 @@ fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
         .unwrap_or_else(|| args.output.with_extension("ckpt"))
 }
 
-/// Appends a validation report to `dir/validation.csv` (header when new).
+/// Appends a validation report to `dir/validation.csv` (header when new). A log begun by
+/// an older rigidflow, whose header has fewer columns, gets rows of its own columns (new
+/// columns are only ever appended), so that it stays one table.
 fn append_validation(dir: &Path, report: &ValidationReport) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let path = dir.join("validation.csv");
-    let new = !path.exists();
+    let columns = match std::fs::read_to_string(&path) {
+        Ok(text) => text.lines().next().map(|h| h.split(',').count()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&path)
         .with_context(|| format!("opening {}", path.display()))?;
-    if new {
+    if columns.is_none() {
         writeln!(f, "{}", ValidationReport::CSV_HEADER)?;
     }
-    writeln!(f, "{}", report.csv_row()).with_context(|| format!("writing {}", path.display()))?;
+    let row = report.csv_row();
+    let row = match columns {
+        Some(n) => row.split(',').take(n).collect::<Vec<_>>().join(","),
+        None => row,
+    };
+    writeln!(f, "{row}").with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -60,8 +73,32 @@ fn fresh_config(args: &TrainArgs) -> TrainConfig {
     }
 }
 
+/// `train --validate MODEL`: the validation report of a model, no training.
+fn validate_model(args: &TrainArgs, path: &Path) -> anyhow::Result<Outcome> {
+    anyhow::ensure!(
+        args.validation_pairs > 0,
+        "--validate needs --validation-pairs of at least 1"
+    );
+    let model = RtnModel::load(path).with_context(|| format!("loading {}", path.display()))?;
+    let cfg = TrainConfig {
+        rtn: *model.config(),
+        ..fresh_config(args)
+    };
+    eprintln!(
+        "rendering {} validation pairs at {} x {}",
+        args.validation_pairs, cfg.rtn.input_width, cfg.rtn.input_height
+    );
+    let set = validation_set(&cfg, args.validation_pairs).context("the validation set")?;
+    let report = evaluate(model.network(), &set, 0).context("validating")?;
+    println!("{}: {}", path.display(), report.figures());
+    Ok(Outcome::Complete)
+}
+
 /// Runs `train`.
 pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
+    if let Some(path) = &args.validate {
+        return validate_model(args, path);
+    }
     let resume = match &args.resume {
         Some(path) => Some(
             load_checkpoint(path)
@@ -249,6 +286,47 @@ mod tests {
         let log = std::fs::read_to_string(ckpt.join("validation.csv")).unwrap();
         assert!(log.lines().last().unwrap().starts_with("4,2,"), "{log}");
         assert!(out.exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_log_with_an_older_header_keeps_its_columns() {
+        // Proves that resuming a run whose validation.csv has the older, shorter header
+        // appends rows of that header's width (the new columns come last), and that a
+        // new log gets the full header and row.
+        let dir = std::env::temp_dir().join(format!("rtn-csv-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        std::fs::create_dir_all(&dir).unwrap();
+        let report = ValidationReport {
+            step: 7,
+            pairs: 2,
+            iou_moving: Some(0.5),
+            iou_rigid: Some(0.75),
+            mean_iou: Some(0.625),
+            pooled_iou_moving: Some(0.6),
+            pooled_iou_rigid: Some(0.8),
+            pooled_mean_iou: Some(0.7),
+            translation_cm: (1.0, 0.5),
+            rotation_deg: (0.25, 0.125),
+        };
+        let old_header = ValidationReport::CSV_HEADER
+            .split(',')
+            .take(9)
+            .collect::<Vec<_>>()
+            .join(",");
+        std::fs::write(dir.join("validation.csv"), format!("{old_header}\n")).unwrap();
+        append_validation(&dir, &report).unwrap();
+        let log = std::fs::read_to_string(dir.join("validation.csv")).unwrap();
+        let rows: Vec<&str> = log.lines().collect();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[1].split(',').count(), 9, "{log}");
+        assert!(rows[1].starts_with("7,2,0.500000,"));
+        std::fs::remove_file(dir.join("validation.csv")).unwrap();
+        append_validation(&dir, &report).unwrap();
+        let log = std::fs::read_to_string(dir.join("validation.csv")).unwrap();
+        let rows: Vec<&str> = log.lines().collect();
+        assert_eq!(rows[0], ValidationReport::CSV_HEADER);
+        assert!(rows[1].ends_with(",0.600000,0.800000,0.700000"), "{log}");
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -800,7 +800,9 @@ mod tests {
             let iou = r.mean_iou.unwrap();
             assert!((0.0..=1.0).contains(&iou), "{iou}");
             assert!(r.translation_cm.0.is_finite() && r.rotation_deg.0.is_finite());
-            assert_eq!(r.csv_row().split(',').count(), 9);
+            assert_eq!(r.csv_row().split(',').count(), 12);
+            let pooled = r.pooled_mean_iou.unwrap();
+            assert!((0.0..=1.0).contains(&pooled), "{pooled}");
         }
     }
 

@@ -10,7 +10,9 @@
 //!   |est c ∨ gt c| ([`crate::eval::rigidity_score`]); "mean IoU" = the mean of the two
 //!   classes' IoUs (of those defined). Reported: the mean over pairs of the moving-class
 //!   IoU (pairs with moving pixels in the estimate or the truth), of the rigid-class
-//!   IoU and of the mean IoU;
+//!   IoU and of the mean IoU; and the same three from one confusion matrix of every
+//!   pixel of the set ("pooled", the usual segmentation mean IoU, in which a pair's weight
+//!   is its pixels, so a small far mover of a `low` pair counts as little as it covers);
 //! - pose error of the RTN alone: [`crate::eval::relative_pose_error`] of the forward
 //!   pass's `cam1_from_cam0` against the truth, translation in cm and rotation in
 //!   degrees, mean and median over pairs.
@@ -22,7 +24,7 @@ use super::euler::pose_from_vector;
 use super::network::Rtn;
 use super::train::{example_base, make_example, Example, TrainConfig};
 use super::{RtnError, RIGID_CLASS};
-use crate::eval::{relative_pose_error, rigidity_score};
+use crate::eval::{class_ious, relative_pose_error, rigidity_score};
 use crate::frame::{Mask, Plane};
 use crate::synth::training_pair_config;
 
@@ -59,6 +61,12 @@ pub struct ValidationReport {
     pub iou_rigid: Option<f64>,
     /// Mean over pairs of the mean of both classes' IoUs.
     pub mean_iou: Option<f64>,
+    /// Moving-class IoU of all the set's pixels in one confusion matrix.
+    pub pooled_iou_moving: Option<f64>,
+    /// Rigid-class IoU of all the set's pixels in one confusion matrix.
+    pub pooled_iou_rigid: Option<f64>,
+    /// The mean of the two pooled IoUs.
+    pub pooled_mean_iou: Option<f64>,
     /// RTN translation error, cm: mean and median.
     pub translation_cm: (f64, f64),
     /// RTN rotation error, degrees: mean and median.
@@ -131,6 +139,8 @@ pub fn evaluate(net: &Rtn, set: &ValidationSet, step: usize) -> Result<Validatio
     let plane = w * h;
     let device = net.device();
     let (mut moving, mut rigid, mut both) = (Vec::new(), Vec::new(), Vec::new());
+    // counts[truth][estimate] over the whole set, index 1 = rigid.
+    let mut counts = [[0usize; 2]; 2];
     let (mut trans_cm, mut rot_deg) = (Vec::new(), Vec::new());
     for chunk in set.examples.chunks(CHUNK) {
         let mut frames = Vec::with_capacity(2 * chunk.len());
@@ -153,7 +163,12 @@ pub fn evaluate(net: &Rtn, set: &ValidationSet, step: usize) -> Result<Validatio
                     .map(|&m| u8::from(m > 0.0))
                     .collect()
             };
-            let estimate = stacked_mask(&label(2 * k), &label(2 * k + 1), w, h)?;
+            let (label0, label1) = (label(2 * k), label(2 * k + 1));
+            let truths = e.labels0.iter().chain(&e.labels1);
+            for (&est, &truth) in label0.iter().chain(&label1).zip(truths) {
+                counts[usize::from(truth == 1)][usize::from(est == 1)] += 1;
+            }
+            let estimate = stacked_mask(&label0, &label1, w, h)?;
             let truth = stacked_mask(&e.labels0, &e.labels1, w, h)?;
             let score = rigidity_score(&estimate, &truth, None)
                 .map_err(|e| RtnError::InvalidInput(format!("validation score: {e}")))?;
@@ -170,12 +185,20 @@ pub fn evaluate(net: &Rtn, set: &ValidationSet, step: usize) -> Result<Validatio
             rot_deg.push(err.rotation_deg);
         }
     }
+    let (pooled_rigid, pooled_moving) = class_ious(&counts);
+    let pooled: Vec<f64> = [pooled_rigid, pooled_moving]
+        .into_iter()
+        .flatten()
+        .collect();
     Ok(ValidationReport {
         step,
         pairs: set.len(),
         iou_moving: mean(&moving),
         iou_rigid: mean(&rigid),
         mean_iou: mean(&both),
+        pooled_iou_moving: pooled_moving,
+        pooled_iou_rigid: pooled_rigid,
+        pooled_mean_iou: mean(&pooled),
         translation_cm: (mean(&trans_cm).unwrap_or(f64::NAN), median(&trans_cm)),
         rotation_deg: (mean(&rot_deg).unwrap_or(f64::NAN), median(&rot_deg)),
     })
@@ -188,13 +211,14 @@ fn opt(v: Option<f64>) -> String {
 impl ValidationReport {
     /// Header of the CSV log.
     pub const CSV_HEADER: &'static str = "step,pairs,iou_moving,iou_rigid,mean_iou,\
-        translation_cm_mean,translation_cm_median,rotation_deg_mean,rotation_deg_median";
+        translation_cm_mean,translation_cm_median,rotation_deg_mean,rotation_deg_median,\
+        pooled_iou_moving,pooled_iou_rigid,pooled_mean_iou";
 
     /// The report as one CSV row (empty fields for undefined IoUs).
     pub fn csv_row(&self) -> String {
         let f = |v: Option<f64>| v.map_or_else(String::new, |x| format!("{x:.6}"));
         format!(
-            "{},{},{},{},{},{:.6},{:.6},{:.6},{:.6}",
+            "{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{},{},{}",
             self.step,
             self.pairs,
             f(self.iou_moving),
@@ -203,20 +227,31 @@ impl ValidationReport {
             self.translation_cm.0,
             self.translation_cm.1,
             self.rotation_deg.0,
-            self.rotation_deg.1
+            self.rotation_deg.1,
+            f(self.pooled_iou_moving),
+            f(self.pooled_iou_rigid),
+            f(self.pooled_mean_iou)
         )
     }
 
     /// One human-readable line.
     pub fn summary(&self) -> String {
+        format!("step {}: {}", self.step, self.figures())
+    }
+
+    /// The figures of [`Self::summary`] without the step (a model scored on its own).
+    pub fn figures(&self) -> String {
         format!(
-            "step {}: validation of {} pairs: IoU moving {}, rigid {}, mean {}; RTN pose \
-             {:.3} cm / {:.3}° (median {:.3} cm / {:.3}°)",
-            self.step,
+            "validation of {} pairs: IoU moving {}, rigid {}, mean {} (pooled over pixels: \
+             moving {}, rigid {}, mean {}); RTN pose {:.3} cm / {:.3}° (median {:.3} cm / \
+             {:.3}°)",
             self.pairs,
             opt(self.iou_moving),
             opt(self.iou_rigid),
             opt(self.mean_iou),
+            opt(self.pooled_iou_moving),
+            opt(self.pooled_iou_rigid),
+            opt(self.pooled_mean_iou),
             self.translation_cm.0,
             self.rotation_deg.0,
             self.translation_cm.1,
