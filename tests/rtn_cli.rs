@@ -12,6 +12,16 @@ fn process_and_eval(dir: &Path, log: &Path, extra: &[&str], name: &str) -> serde
     eval(&out, log)
 }
 
+/// `process LOG EXTRA` must stop as a bad argument (exit 2) saying `why`, and write no
+/// output.
+fn refused_as_bad_arguments(log: &Path, extra: &[&str], why: &str) {
+    let out = log.with_file_name("refused.mcap");
+    let run = process_run(log, &out, extra);
+    assert_eq!(run.code, 2, "{}", run.stderr);
+    assert!(run.stderr.contains(why), "{}", run.stderr);
+    assert!(!out.exists());
+}
+
 /// The mean over pairs of the rigidity mask's mean IoU, from an `eval --json` report.
 fn mean_iou(report: &serde_json::Value) -> f64 {
     all(report)["rigidity_mean_iou"].as_f64().unwrap()
@@ -198,19 +208,11 @@ fn sharper_masks_and_the_pose() {
         with_pass > base + 0.02,
         "mean IoU {base:.3} → {with_pass:.3} (output pass)"
     );
-    let out = dir.path().join("bad.mcap");
-    let run = process_run(
+    refused_as_bad_arguments(
         &log,
-        &out,
         &["--rigidity", "none", "--rtn-output-size", "256x192"],
+        "--rtn-output-size needs --rigidity rtn",
     );
-    assert_eq!(run.code, 2, "{}", run.stderr);
-    assert!(
-        run.stderr.contains("needs --rigidity rtn"),
-        "{}",
-        run.stderr
-    );
-    assert!(!out.exists());
 }
 
 /// `--pose rtn`, the paper's "Our RTN Pose" row, on a held-out `high` log: every pair's
@@ -262,13 +264,9 @@ fn the_network_pose_alone() {
     for stats in py_messages(&summary, "/rigidflow/stats") {
         assert_eq!(stats["fields"]["pose_source"], "rtn", "{stats}");
     }
-    let bad = dir.path().join("bad.mcap");
-    let run = process_run(&log, &bad, &["--rigidity", "gt", "--pose", "rtn"]);
-    assert_eq!(run.code, 2, "{}", run.stderr);
-    assert!(
-        run.stderr.contains("--pose rtn needs --rigidity rtn"),
-        "{}",
-        run.stderr
+    refused_as_bad_arguments(
+        &log,
+        &["--rigidity", "gt", "--pose", "rtn"],
+        "--pose rtn needs --rigidity rtn",
     );
-    assert!(!bad.exists());
 }

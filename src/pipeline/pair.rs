@@ -1,5 +1,5 @@
 //! The per-pair stages after flow and rigidity are known: pose refinement (paper section
-//! 4.2, or a baseline), the dense RGB-D alignment that follows it (`refine::direct`, not
+//! 4.2, a baseline, or the RTN's own pose of section 4.1), the dense RGB-D alignment that follows it (`refine::direct`, not
 //! in the paper) and composition (equations 3-5). Pure: frames, flows and masks in,
 //! camera motion, motion fields and statistics out.
 
@@ -483,6 +483,26 @@ mod tests {
         (steps, f0, f1)
     }
 
+    /// The inputs of a synth pair with its exact flows, frame t's rigidity `mask0`, frame
+    /// t+1's `mask1` and the start `init`.
+    fn exact_flow_inputs<'a>(
+        (f0, f1): (&'a RgbdFrame, &'a RgbdFrame),
+        gt: &'a crate::synth::SynthPairGt,
+        (mask0, mask1): (&'a Mask, Option<&'a Mask>),
+        init: Se3,
+    ) -> PairInputs<'a> {
+        PairInputs {
+            frame0: f0,
+            frame1: f1,
+            forward_flow: &gt.optical_flow,
+            backward_flow: &gt.optical_flow_backward,
+            rigidity0: Some(mask0),
+            rigidity1: mask1,
+            output_rigidity0: None,
+            init,
+        }
+    }
+
     /// A mask that calls every pixel moving is dropped (too few static points) and the
     /// pose comes from all pixels; the output rigidity is then the check of an all-rigid
     /// start against that pose, not the refuted mask: on a synth pair with exact flow it
@@ -493,16 +513,12 @@ mod tests {
         let (steps, f0, f1) = mid_synth_pair();
         let gt = steps[0].pair.as_ref().unwrap();
         let all_moving = Mask::filled(96, 72, 0);
-        let inputs = PairInputs {
-            frame0: &f0,
-            frame1: &f1,
-            forward_flow: &gt.optical_flow,
-            backward_flow: &gt.optical_flow_backward,
-            rigidity0: Some(&all_moving),
-            rigidity1: Some(&all_moving),
-            output_rigidity0: None,
-            init: Se3::identity(),
-        };
+        let inputs = exact_flow_inputs(
+            (&f0, &f1),
+            gt,
+            (&all_moving, Some(&all_moving)),
+            Se3::identity(),
+        );
         let pose = PoseConfig {
             verify: Some(VerifyConfig::default()),
             direct: None,
@@ -546,16 +562,7 @@ mod tests {
             *v = [0, 80, 100, 255][i % 4];
         }
         let off = Se3::translation(0.01, 0.0, 0.0) * gt.cam1_from_cam0;
-        let inputs = PairInputs {
-            frame0: &f0,
-            frame1: &f1,
-            forward_flow: &gt.optical_flow,
-            backward_flow: &gt.optical_flow_backward,
-            rigidity0: Some(&graded),
-            rigidity1: Some(&graded),
-            output_rigidity0: None,
-            init: off,
-        };
+        let inputs = exact_flow_inputs((&f0, &f1), gt, (&graded, Some(&graded)), off);
         let pose = PoseConfig {
             method: PoseMethod::Rtn,
             verify: Some(VerifyConfig::default()),
@@ -598,16 +605,7 @@ mod tests {
             }
         }
         assert!(unsure > 100, "the block must hold static pixels");
-        let inputs = PairInputs {
-            frame0: &f0,
-            frame1: &f1,
-            forward_flow: &gt.optical_flow,
-            backward_flow: &gt.optical_flow_backward,
-            rigidity0: Some(&graded),
-            rigidity1: None,
-            output_rigidity0: None,
-            init: Se3::identity(),
-        };
+        let inputs = exact_flow_inputs((&f0, &f1), gt, (&graded, None), Se3::identity());
         let run = |output_rigid_from| {
             let pose = PoseConfig {
                 direct: None,
