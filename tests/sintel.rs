@@ -5,6 +5,9 @@
 
 mod common;
 use common::*;
+use rigidflow::camera::Se3;
+use rigidflow::eval::relative_pose_error;
+use rigidflow::import::se3_from_rows;
 use std::path::Path;
 
 const W: usize = 1024;
@@ -66,22 +69,9 @@ const SINTEL_WORLD_TO_CAMERA_11: [[f64; 4]; 3] = [
     ],
 ];
 
-/// A row-major 3 × 4 `[R | t]` as an isometry.
-fn isometry(m: &[[f64; 4]; 3]) -> nalgebra::Isometry3<f64> {
-    let r = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
-    let rotation = nalgebra::UnitQuaternion::from_matrix(&r);
-    nalgebra::Isometry3::from_parts(
-        nalgebra::Vector3::new(m[0][3], m[1][3], m[2][3]).into(),
-        rotation,
-    )
-}
-
-/// Distance of two camera motions: translation in metres, rotation in degrees.
-fn pose_distance(a: &nalgebra::Isometry3<f64>, b: &nalgebra::Isometry3<f64>) -> (f64, f64) {
-    (
-        (a.translation.vector - b.translation.vector).norm(),
-        a.rotation.angle_to(&b.rotation).to_degrees(),
-    )
+/// A row-major 3 × 4 `[R | t]` as a rigid transform.
+fn se3(m: &[[f64; 4]; 3]) -> Se3 {
+    se3_from_rows(&[m[0], m[1], m[2], [0.0, 0.0, 0.0, 1.0]]).expect("a rigid transform")
 }
 
 fn luma(path: &Path) -> Vec<f64> {
@@ -191,23 +181,17 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
         luma(&si.join("frame_0012.png")),
     );
     let depth = dpt(&si.join("frame_0011.dpt"));
-    // The ego-motion flow at (x, y) of a camera motion given as a row-major 3 × 4.
-    let ego_of = |t: &[[f64; 4]; 3], x: usize, y: usize| {
+    // The ego-motion flow at (x, y) of a camera motion.
+    let ego_of = |c1: &Se3, x: usize, y: usize| {
         let z = depth[y * W + x] as f64;
-        let p = [(x as f64 - CX) / FX * z, (y as f64 - CY) / FX * z, z];
-        let q: Vec<f64> = t
-            .iter()
-            .map(|r| r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + r[3])
-            .collect();
+        let p = c1 * nalgebra::Point3::new((x as f64 - CX) / FX * z, (y as f64 - CY) / FX * z, z);
         (
-            q[0] / q[2] * FX + CX - x as f64,
-            q[1] / q[2] * FX + CY - y as f64,
+            p.x / p.z * FX + CX - x as f64,
+            p.y / p.z * FX + CY - y as f64,
         )
     };
-    let sintel =
-        isometry(&SINTEL_WORLD_TO_CAMERA_11) * isometry(&SINTEL_WORLD_TO_CAMERA_10).inverse();
-    let m = sintel.to_homogeneous();
-    let sintel_rows: [[f64; 4]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]));
+    let reference_c1 = se3(&REFERENCE_CAM1_FROM_CAM0);
+    let sintel = se3(&SINTEL_WORLD_TO_CAMERA_11) * se3(&SINTEL_WORLD_TO_CAMERA_10).inverse();
     let mut earlier = Vec::new();
     let (mut ours, mut reference) = (Vec::new(), Vec::new());
     for y in (20..200).step_by(16) {
@@ -223,9 +207,9 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
             let i = (y * W + x) * 2;
             let (ex, ey) = (ego[i] as f64, ego[i + 1] as f64);
             ours.push((ex - mx).hypot(ey - my));
-            let (rx, ry) = ego_of(&REFERENCE_CAM1_FROM_CAM0, x, y);
+            let (rx, ry) = ego_of(&reference_c1, x, y);
             reference.push((rx - mx).hypot(ry - my));
-            let (sx, sy) = ego_of(&sintel_rows, x, y);
+            let (sx, sy) = ego_of(&sintel, x, y);
             earlier.push((sx - mx).hypot(sy - my));
         }
     }
@@ -245,7 +229,7 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
     let c1 = &py_messages(&summary, "/rigidflow/camera_motion")[0]["fields"]["transform"];
     let value = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
     let (tr, q) = (&c1["translation"], &c1["rotation"]);
-    let estimated = nalgebra::Isometry3::from_parts(
+    let estimated = Se3::from_parts(
         nalgebra::Vector3::new(value(tr, "x"), value(tr, "y"), value(tr, "z")).into(),
         nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             value(q, "w"),
@@ -254,12 +238,14 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
             value(q, "z"),
         )),
     );
-    let (dt_m, dr_deg) = pose_distance(&estimated, &sintel);
+    let our_error = relative_pose_error(&estimated, &sintel);
+    let (dt_m, dr_deg) = (our_error.translation_m, our_error.rotation_deg);
     assert!(
         dt_m < 0.01 && dr_deg < 0.2,
         "{dt_m:.4} m, {dr_deg:.3}° from Sintel's camera motion of frames 10 → 11"
     );
-    let (ref_dt_m, ref_dr_deg) = pose_distance(&isometry(&REFERENCE_CAM1_FROM_CAM0), &sintel);
+    let reference_error = relative_pose_error(&reference_c1, &sintel);
+    let (ref_dt_m, ref_dr_deg) = (reference_error.translation_m, reference_error.rotation_deg);
     assert!(
         ref_dt_m > 0.2 && ref_dr_deg > 1.0,
         "{ref_dt_m:.3} m, {ref_dr_deg:.2}°"

@@ -170,12 +170,7 @@ fn pose(m: Option<AuxMessage>, what: &str) -> anyhow::Result<crate::camera::Se3>
 
 /// Computes the report: each output against its ground truth, then the groups over all.
 pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
-    anyhow::ensure!(
-        args.outputs.len() == args.gt.len(),
-        "{} outputs but {} ground-truth logs",
-        args.outputs.len(),
-        args.gt.len()
-    );
+    args.check().map_err(anyhow::Error::msg)?;
     let (mut pairs, mut logs, mut missing_buckets) = (Vec::new(), Vec::new(), [0; 3]);
     let files = args.outputs.iter().zip(&args.gt);
     for (log, (output, gt)) in files.enumerate() {

@@ -134,6 +134,14 @@ pub struct PairInputs<'a> {
     pub init: Se3,
 }
 
+impl PairInputs<'_> {
+    /// The network's frame-t mask for the output: the larger pass's where there is one.
+    fn output_mask0(&self) -> Option<&Mask> {
+        self.rigidity0
+            .map(|mask0| self.output_rigidity0.unwrap_or(mask0))
+    }
+}
+
 /// The result of a pair.
 #[derive(Clone, Debug)]
 pub struct PairResult {
@@ -293,18 +301,14 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         cam1_from_cam0 = outcome.cam1_from_cam0;
     }
     let motion = compose(inputs, &cam1_from_cam0)?;
-    let all_rigid = || Mask::filled(f0.color.width, f0.color.height, 255);
     // The output mask: the check once more, stricter, against the final motion, from the
     // mask the checked refinement used; or, where the mask was dropped (it left too few
     // static points) and the pose came from every pixel, from all rigid, as that pose
     // assumed, instead of the mask the pose refuted.
-    // The network's frame-t mask for the output: the larger pass's where there is one.
-    let output_mask0 = inputs
-        .rigidity0
-        .map(|mask0| inputs.output_rigidity0.unwrap_or(mask0));
+    let output_mask0 = inputs.output_mask0();
     let check_from = match (output_mask0, &checked, rigidity_dropped, &result) {
         (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(mask0)),
-        (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid())),
+        (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid_like(f0))),
         _ => None,
     };
     let mut rigidity = match (check_from, cfg.verify, output_mask0) {
@@ -317,7 +321,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             result.as_ref().ok().map(|r| &r.occlusion),
         ),
         (_, _, Some(mask0)) => mask0.clone(),
-        (_, _, None) => all_rigid(),
+        (_, _, None) => all_rigid_like(f0),
     };
     // The output is binary: the check set what the geometry decides, the rest is the
     // network's graded call, thresholded where it is calibrated.
@@ -349,10 +353,9 @@ fn network_pair(
     depth_guide: Option<&mut DepthGuide>,
 ) -> Result<PairResult, PairError> {
     let motion = compose(inputs, &inputs.init)?;
-    let f0 = inputs.frame0;
-    let mut rigidity = match inputs.rigidity0 {
-        Some(mask0) => inputs.output_rigidity0.unwrap_or(mask0).clone(),
-        None => Mask::filled(f0.color.width, f0.color.height, 255),
+    let mut rigidity = match inputs.output_mask0() {
+        Some(mask0) => mask0.clone(),
+        None => all_rigid_like(inputs.frame0),
     };
     binarize(&mut rigidity, cfg.output_rigid_from);
     if let Some(guide) = depth_guide {
@@ -371,6 +374,11 @@ fn network_pair(
         aligned: false,
         failure: None,
     })
+}
+
+/// An all-rigid mask of `frame`'s size (what "no rigidity" means).
+fn all_rigid_like(frame: &RgbdFrame) -> Mask {
+    Mask::filled(frame.color.width, frame.color.height, 255)
 }
 
 /// `mask` made binary: 255 from `rigid_from` up, else 0.
