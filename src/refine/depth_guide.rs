@@ -24,6 +24,7 @@
 use crate::frame::{DepthImage, Mask};
 
 use super::is_rigid;
+use super::regions::{MovingRegions, NO_REGION};
 
 /// Settings of the depth-guided mask clean-up.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -477,66 +478,14 @@ pub fn depth_guided_rigidity(
 }
 
 /// Per pixel: whether it belongs to a 4-connected moving region (< 128) of fewer than
-/// `below_px` pixels. Labels runs of moving pixels, row by row, and joins the runs that
-/// touch in the row above (union-find), so the work per pixel is one comparison.
+/// `below_px` pixels.
 fn small_moving_regions(rigidity: &Mask, below_px: usize) -> Vec<bool> {
-    let w = rigidity.width;
-    // Runs (row, x0, x1) of moving pixels, in raster order.
-    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
-    for (y, row) in rigidity.data.chunks(w.max(1)).enumerate() {
-        let mut x = 0;
-        while x < row.len() {
-            if is_rigid(row[x]) {
-                x += 1;
-                continue;
-            }
-            let x0 = x;
-            while x < row.len() && !is_rigid(row[x]) {
-                x += 1;
-            }
-            runs.push((y, x0, x));
-        }
-    }
-    let mut parent: Vec<usize> = (0..runs.len()).collect();
-    fn root(parent: &mut [usize], mut i: usize) -> usize {
-        while parent[i] != i {
-            parent[i] = parent[parent[i]];
-            i = parent[i];
-        }
-        i
-    }
-    // `above`: the runs of row y - 1, as a range of `runs`; `row_start`: row y's first.
-    let (mut above, mut row_start) = (0..0, 0);
-    for i in 0..runs.len() {
-        let (y, x0, x1) = runs[i];
-        if i > 0 && runs[i - 1].0 != y {
-            // Run i starts a row; the row just finished touches it only if adjacent.
-            above = if runs[i - 1].0 + 1 == y {
-                row_start..i
-            } else {
-                i..i
-            };
-            row_start = i;
-        }
-        for j in above.clone() {
-            let (_, a0, a1) = runs[j];
-            if a0 < x1 && x0 < a1 {
-                let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
-                parent[ri.max(rj)] = ri.min(rj);
-            }
-        }
-    }
-    let mut area = vec![0usize; runs.len()];
-    for (i, &(_, x0, x1)) in runs.iter().enumerate() {
-        area[root(&mut parent, i)] += x1 - x0;
-    }
-    let mut small = vec![false; rigidity.len()];
-    for (i, &(y, x0, x1)) in runs.iter().enumerate() {
-        if area[root(&mut parent, i)] < below_px {
-            small[y * w + x0..y * w + x1].fill(true);
-        }
-    }
-    small
+    let regions = MovingRegions::new(rigidity);
+    regions
+        .label
+        .iter()
+        .map(|&l| l != NO_REGION && regions.area[l as usize] < below_px)
+        .collect()
 }
 
 #[cfg(test)]
