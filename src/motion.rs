@@ -61,7 +61,7 @@ pub enum MotionError {
 
 /// True for a usable depth reading (the [`DepthImage`] convention: 0 marks invalid).
 #[inline]
-fn valid_depth(depth_m: f32) -> bool {
+pub(crate) fn valid_depth(depth_m: f32) -> bool {
     // Without branching (it runs four times per sample): NaN fails both comparisons.
     (depth_m > 0.0) & (depth_m < f32::INFINITY)
 }

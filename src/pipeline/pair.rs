@@ -1,13 +1,21 @@
 //! The per-pair stages after flow and rigidity are known: pose refinement (paper section
-//! 4.2, a baseline, or the RTN's own pose of section 4.1), the dense RGB-D alignment that follows it (`refine::direct`, not
-//! in the paper) and composition (equations 3-5). Pure: frames, flows and masks in,
-//! camera motion, motion fields and statistics out.
+//! 4.2, a baseline, or the RTN's own pose of section 4.1), the dense RGB-D alignment that
+//! follows it (`refine::direct`, not in the paper) and composition (equations 3-5). Pure:
+//! frames, flows and masks in, camera motion, motion fields and statistics out.
+//!
+//! With the RTN and its check, the geometry has the last word on real sensors
+//! (`refine::explained`): a solve on every pixel that explains the image and the
+//! network's moving pixels within the flow's own error refutes the network's mask for the
+//! pose, and the output mask's moving regions that the final motion explains are static.
 
 use crate::camera::Se3;
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::motion::{self, MotionFields};
 use crate::refine::depth_guide::{DepthGuide, DepthGuideConfig};
 use crate::refine::direct::{DirectConfig, DirectInput};
+use crate::refine::explained::{
+    self, ExplainConfig, FlowUncertainty, RefutationRule, RegionThresholds,
+};
 use crate::refine::{self, RansacConfig, RefineConfig, RefineInput};
 
 /// How the camera motion is estimated.
@@ -83,6 +91,14 @@ pub struct VerifyConfig {
     /// A pixel called rigid whose flow differs from its ego-motion flow by more than
     /// this is moving, px.
     pub moving_above_px: f32,
+    /// The calibrated test: a pixel whose flow the camera motion explains within the
+    /// flow's own error is rigid (see [`refine::explained`]).
+    pub explain: ExplainConfig,
+    /// When a moving region of the output mask is static as a whole (see
+    /// [`explained::calibrated_rigidity`]).
+    pub regions: RegionThresholds,
+    /// When the camera motion of every pixel replaces the one from the network's mask.
+    pub refutation: RefutationRule,
 }
 
 impl Default for VerifyConfig {
@@ -91,6 +107,9 @@ impl Default for VerifyConfig {
             rigid_below_px: 1.0,
             output_rigid_below_px: 0.1,
             moving_above_px: 3.0,
+            explain: ExplainConfig::default(),
+            regions: RegionThresholds::default(),
+            refutation: RefutationRule::default(),
         }
     }
 }
@@ -216,6 +235,44 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         refine_input.rigidity1 = None;
         result = run(&refine_input);
     }
+    // The flow's own error, for the calibrated tests (the RTN path with the check on).
+    let uncertainty = match (inputs.rigidity0, cfg.verify, cfg.method) {
+        (Some(_), Some(verify), PoseMethod::Refine) => Some(explained::flow_uncertainty(
+            inputs.forward_flow,
+            inputs.backward_flow,
+            &verify.explain,
+        )),
+        _ => None,
+    };
+    // The network's mask helps the pose only where its static pixels are the scene's:
+    // a solve on every pixel that explains clearly more of the image within the flow's
+    // error refutes it (a static room the network calls moving) and the check starts
+    // from that motion instead.
+    if let (Ok(first), Some(unc), Some(mask0), Some(verify), None) = (
+        &result,
+        &uncertainty,
+        inputs.rigidity0,
+        cfg.verify,
+        rigidity_dropped,
+    ) {
+        let mut all_pixels = refine_input;
+        all_pixels.rigidity0 = None;
+        all_pixels.rigidity1 = None;
+        if let Ok(alt) = refine::refine_camera_motion(&cfg.refine, &all_pixels, &inputs.init) {
+            let comparison = unc.compare_motions(
+                &f0.intrinsics,
+                &f0.depth_m,
+                inputs.forward_flow,
+                &first.cam1_from_cam0,
+                &alt.cam1_from_cam0,
+                mask0,
+                4,
+            );
+            if comparison.refutes_mask(&verify.refutation) {
+                result = Ok(alt);
+            }
+        }
+    }
     // The checked mask the second refinement used (the RTN path with the check on).
     let mut checked: Option<Mask> = None;
     if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None) = (
@@ -236,12 +293,19 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             Some(guide) => Some(snap_coarse(guide, mask0)?),
             None => None,
         };
+        let start = guided0.as_ref().unwrap_or(mask0);
+        let fitted = uncertainty
+            .as_ref()
+            .map(|u| with_model_floor(u, inputs.forward_flow, &ego, start));
         let mask = verify_rigidity(
-            guided0.as_ref().unwrap_or(mask0),
+            start,
             inputs.forward_flow,
             &ego,
-            verify.rigid_below_px,
-            verify.moving_above_px,
+            &CheckThresholds {
+                rigid_below_px: verify.rigid_below_px,
+                moving_above_px: verify.moving_above_px,
+                uncertainty: fitted.as_ref(),
+            },
             // Occluded pixels are outside the refinements and the alignment anyway.
             None,
         );
@@ -253,9 +317,24 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         // Same flows, same forward-backward occlusion.
         second.occlusion = Some(&first.occlusion);
         // A second solve that fails keeps the first (its error is not the pair's).
+        // So does one that explains clearly less of the image than the first.
         if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0) {
-            result = Ok(r);
-            checked = Some(mask);
+            let holds = uncertainty.as_ref().is_none_or(|u| {
+                u.compare_motions(
+                    &f0.intrinsics,
+                    &f0.depth_m,
+                    inputs.forward_flow,
+                    &first.cam1_from_cam0,
+                    &r.cam1_from_cam0,
+                    &mask,
+                    4,
+                )
+                .second_holds(verify.refutation.margin)
+            });
+            if holds {
+                result = Ok(r);
+                checked = Some(mask);
+            }
         }
     }
     let (mut cam1_from_cam0, points_used, inliers, residual_px, iterations, refined, failure) =
@@ -311,13 +390,34 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid_like(f0))),
         _ => None,
     };
+    // The final motion's own fit on the checked mask sets the floor of the output's
+    // calibrated test (see `refine::explained`).
+    let fitted = match (&uncertainty, &checked) {
+        (Some(u), Some(mask)) => Some(with_model_floor(
+            u,
+            inputs.forward_flow,
+            &motion.ego_motion_flow,
+            mask,
+        )),
+        (Some(u), None) => Some(with_model_floor(
+            u,
+            inputs.forward_flow,
+            &motion.ego_motion_flow,
+            &all_rigid_like(f0),
+        )),
+        (None, _) => None,
+    };
     let mut rigidity = match (check_from, cfg.verify, output_mask0) {
         (Some(start), Some(verify), _) => verify_rigidity(
             &start,
             inputs.forward_flow,
             &motion.ego_motion_flow,
-            verify.output_rigid_below_px,
-            verify.moving_above_px,
+            &CheckThresholds {
+                rigid_below_px: verify.output_rigid_below_px,
+                moving_above_px: verify.moving_above_px,
+                // The calibrated decision follows the snap, region by region.
+                uncertainty: None,
+            },
             result.as_ref().ok().map(|r| &r.occlusion),
         ),
         (_, _, Some(mask0)) => mask0.clone(),
@@ -329,6 +429,21 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // Its boundaries, blurred at the network's resolution, moved to the depth edges.
     if let (Some(guide), Some(_)) = (depth_guide.as_mut(), output_mask0) {
         rigidity = snap(guide, &rigidity)?;
+    }
+    // Last, the calibrated decision: what the final motion explains within the flow's
+    // error is not moving, whatever the network and the snap said.
+    if let (Some(u), Some(verify)) = (&fitted, cfg.verify) {
+        let residuals = explained::motion_residuals_px(
+            &f0.intrinsics,
+            &f0.depth_m,
+            inputs.forward_flow,
+            &motion.ego_motion_flow,
+            &cam1_from_cam0,
+            verify.explain.nearest_depth_m,
+        );
+        let verdicts = u.verdicts(&residuals);
+        rigidity =
+            explained::calibrated_rigidity(&rigidity, &f0.depth_m, &verdicts, &verify.regions);
     }
     Ok(PairResult {
         cam1_from_cam0,
@@ -374,6 +489,18 @@ fn network_pair(
         aligned: false,
         failure: None,
     })
+}
+
+/// `uncertainty` with its floor raised to the fit of the motion whose ego-motion flow
+/// is `ego` on the pixels `support` calls rigid.
+fn with_model_floor(
+    uncertainty: &FlowUncertainty,
+    optical_flow: &FlowField,
+    ego: &FlowField,
+    support: &Mask,
+) -> FlowUncertainty {
+    let floor = uncertainty.model_floor_px(optical_flow, ego, support);
+    uncertainty.with_floor_at_least(floor.unwrap_or(0.0))
 }
 
 /// An all-rigid mask of `frame`'s size (what "no rigidity" means).
@@ -423,6 +550,17 @@ fn compose(inputs: &PairInputs, cam1_from_cam0: &Se3) -> Result<MotionFields, Pa
     .map_err(|e| PairError::Inputs(e.to_string()))
 }
 
+/// How [`verify_rigidity`] decides a pixel.
+#[derive(Clone, Copy, Debug)]
+pub struct CheckThresholds<'a> {
+    /// A residual below this is rigid, px.
+    pub rigid_below_px: f32,
+    /// A residual above this is moving (unless occluded), px.
+    pub moving_above_px: f32,
+    /// A residual within the flow's own error there is rigid too.
+    pub uncertainty: Option<&'a FlowUncertainty>,
+}
+
 /// The rigidity of frame t checked against a camera motion: where the optical flow
 /// agrees with the ego-motion flow (eq. 4) within `rigid_below_px` the pixel is rigid,
 /// where a pixel called rigid disagrees by more than `moving_above_px` it is moving, and
@@ -435,10 +573,14 @@ pub fn verify_rigidity(
     rigidity: &Mask,
     optical_flow: &FlowField,
     ego_motion_flow: &FlowField,
-    rigid_below_px: f32,
-    moving_above_px: f32,
+    thresholds: &CheckThresholds,
     occlusion: Option<&Mask>,
 ) -> Mask {
+    let CheckThresholds {
+        rigid_below_px,
+        moving_above_px,
+        uncertainty,
+    } = *thresholds;
     let mut out = rigidity.clone();
     let occluded = |i: usize| occlusion.is_some_and(|m| m.data.get(i).is_some_and(|&o| o != 0));
     let pixels = out
@@ -454,7 +596,8 @@ pub fn verify_rigidity(
         if !residual_px.is_finite() {
             continue;
         }
-        if residual_px < rigid_below_px {
+        let explained = uncertainty.is_some_and(|u| u.explains(i, residual_px) == Some(true));
+        if residual_px < rigid_below_px || explained {
             *rigid = 255;
         } else if residual_px > moving_above_px && !occluded(i) {
             *rigid = 0;
@@ -653,12 +796,17 @@ mod tests {
             ],
         )
         .unwrap();
-        let out = verify_rigidity(&mask, &flow, &ego, 0.5, 3.0, None);
+        let fixed = CheckThresholds {
+            rigid_below_px: 0.5,
+            moving_above_px: 3.0,
+            uncertainty: None,
+        };
+        let out = verify_rigidity(&mask, &flow, &ego, &fixed, None);
         assert_eq!(out.data, vec![255, 0, 0, 255, 0]);
         // With pixel 1's flow inconsistent (occluded) its residual of 5 px is no evidence:
         // it stays rigid; an occluded pixel that agrees is still made rigid (pixel 0).
         let occlusion = Plane::from_vec(5, 1, vec![255, 255, 0, 0, 0]).unwrap();
-        let out = verify_rigidity(&mask, &flow, &ego, 0.5, 3.0, Some(&occlusion));
+        let out = verify_rigidity(&mask, &flow, &ego, &fixed, Some(&occlusion));
         assert_eq!(out.data, vec![255, 255, 0, 255, 0]);
     }
 }

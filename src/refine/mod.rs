@@ -24,9 +24,11 @@
 
 pub mod depth_guide;
 pub mod direct;
+pub mod explained;
 pub mod gauss_newton;
 mod masks;
 mod ransac;
+pub mod regions;
 pub mod sampling;
 #[cfg(test)]
 pub(crate) mod test_scene;
