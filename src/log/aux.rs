@@ -25,7 +25,7 @@ pub enum AuxMessage {
     Vec3(Plane<[f32; 3]>),
     /// A `TransformStamped` (`parent_from_child`).
     Transform(Se3),
-    /// A `PairStats`: (points used, inliers, residual px, refined).
+    /// A `PairStats`: the pair's counts, residual, outcome, next stamp and rigid ratio.
     Stats {
         /// Points that entered the refinement.
         points_used: u32,
@@ -38,6 +38,10 @@ pub enum AuxMessage {
         /// How the pose was estimated (`PairStats.pose_source`: `refine`, `ransac`, `rtn`,
         /// with `+direct` where the dense alignment's pose was kept).
         pose_source: String,
+        /// Frame t+1's stamp (`PairStats.stamp_next`); `None` when it is malformed.
+        stamp_next_ns: Option<u64>,
+        /// Fraction of frame t's pixels classified rigid.
+        rigid_ratio: f32,
     },
 }
 
@@ -122,6 +126,8 @@ impl AuxReader {
                         residual_px: m.residual_px,
                         refined: m.refined,
                         pose_source: m.pose_source.into_owned(),
+                        stamp_next_ns: m.stamp_next.to_ns(),
+                        rigid_ratio: m.rigid_ratio,
                     },
                 ))
             }

@@ -83,6 +83,9 @@ pub struct TopicSummary {
     pub image_size: Option<(u32, u32)>,
     /// Colour, depth or other, for image topics.
     pub image_kind: Option<ImageKind>,
+    /// Header frame id of the first image (the camera's optical frame, as `/tf` names
+    /// it; unknown for compressed images).
+    pub frame_id: Option<String>,
 }
 
 impl TopicSummary {
@@ -304,6 +307,7 @@ fn scan_with(
                         entry.image_encoding = Some(m.encoding.to_string());
                         entry.image_size = Some((m.width, m.height));
                         entry.image_kind = Some(img::kind_of_encoding(&m.encoding));
+                        entry.frame_id = Some(m.header.frame_id.to_string());
                     }
                     image_stamp = Some(m.header.stamp);
                 }
