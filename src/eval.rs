@@ -271,6 +271,237 @@ pub fn summarize(pairs: &[PairMetrics]) -> SequenceSummary {
     }
 }
 
+/// Largest distance of a stamp outside a [`PoseTrack`]'s span that still reads the
+/// nearest end pose (20 ms, as TUM's `associate.py` pairs stamps), nanoseconds.
+pub const DEFAULT_MAX_OUTSIDE_NS: u64 = 20_000_000;
+
+/// Largest gap between the two poses bracketing a stamp that is still interpolated
+/// (50 ms: five missed samples of a 100 Hz motion-capture system), nanoseconds.
+pub const DEFAULT_MAX_GAP_NS: u64 = 50_000_000;
+
+/// Why a [`PoseTrack`] has no pose at a stamp.
+#[derive(Clone, Debug, Error, PartialEq)]
+pub enum PoseLookupError {
+    /// The track holds no pose.
+    #[error("there are no poses")]
+    Empty,
+    /// The stamp lies too far before the first or after the last pose.
+    #[error(
+        "stamp {stamp_ns} ns lies {:.1} ms outside the poses' span {first_ns}..{last_ns} ns \
+         (at most {:.1} ms)",
+        ms(&outside_ns(*.stamp_ns, *.first_ns, *.last_ns)),
+        ms(.max_outside_ns)
+    )]
+    OutsideSpan {
+        /// The stamp asked for.
+        stamp_ns: u64,
+        /// Stamp of the first pose.
+        first_ns: u64,
+        /// Stamp of the last pose.
+        last_ns: u64,
+        /// The tolerance it exceeds.
+        max_outside_ns: u64,
+    },
+    /// The poses before and after the stamp are too far apart to interpolate.
+    #[error(
+        "stamp {stamp_ns} ns falls in a {:.1} ms gap between poses ({before_ns}..{after_ns} ns; \
+         at most {:.1} ms)",
+        ms(&(*.after_ns - *.before_ns)),
+        ms(.max_gap_ns)
+    )]
+    Gap {
+        /// The stamp asked for.
+        stamp_ns: u64,
+        /// Stamp of the pose before it.
+        before_ns: u64,
+        /// Stamp of the pose after it.
+        after_ns: u64,
+        /// The largest gap interpolated.
+        max_gap_ns: u64,
+    },
+}
+
+/// Nanoseconds as milliseconds, for messages.
+fn ms(ns: &u64) -> f64 {
+    *ns as f64 * 1e-6
+}
+
+fn outside_ns(stamp_ns: u64, first_ns: u64, last_ns: u64) -> u64 {
+    first_ns
+        .saturating_sub(stamp_ns)
+        .max(stamp_ns.saturating_sub(last_ns))
+}
+
+/// A camera's true trajectory: `world_from_camera` poses at their stamps (e.g. a
+/// motion-capture system's, at its own rate), read at any stamp by interpolation.
+#[derive(Clone, Debug, Default)]
+pub struct PoseTrack {
+    /// `(stamp_ns, world_from_camera)`, sorted by stamp, one per stamp.
+    samples: Vec<(u64, Se3)>,
+}
+
+impl PoseTrack {
+    /// A track of `(stamp_ns, world_from_camera)` samples in any order; of several with
+    /// the same stamp the first is kept.
+    pub fn new(samples: impl IntoIterator<Item = (u64, Se3)>) -> Self {
+        let mut samples: Vec<(u64, Se3)> = samples.into_iter().collect();
+        samples.sort_by_key(|(stamp_ns, _)| *stamp_ns);
+        samples.dedup_by_key(|(stamp_ns, _)| *stamp_ns);
+        Self { samples }
+    }
+
+    /// Poses held.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    /// True without any pose.
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// Stamps of the first and last pose; `None` when empty.
+    pub fn span_ns(&self) -> Option<(u64, u64)> {
+        Some((self.samples.first()?.0, self.samples.last()?.0))
+    }
+
+    /// `world_from_camera` at `stamp_ns`: interpolated between the two poses around it
+    /// (translation linearly, rotation by slerp) when they are at most `max_gap_ns`
+    /// apart; the end pose for a stamp at most `max_outside_ns` outside the span.
+    pub fn world_from_camera_at(
+        &self,
+        stamp_ns: u64,
+        max_outside_ns: u64,
+        max_gap_ns: u64,
+    ) -> Result<Se3, PoseLookupError> {
+        let (first_ns, last_ns) = self.span_ns().ok_or(PoseLookupError::Empty)?;
+        let after = self.samples.partition_point(|(s, _)| *s < stamp_ns);
+        let outside = || PoseLookupError::OutsideSpan {
+            stamp_ns,
+            first_ns,
+            last_ns,
+            max_outside_ns,
+        };
+        let Some(&(after_ns, world_from_after)) = self.samples.get(after) else {
+            // Past the last pose.
+            return match self.samples.last() {
+                Some((_, pose)) if stamp_ns - last_ns <= max_outside_ns => Ok(*pose),
+                _ => Err(outside()),
+            };
+        };
+        if after_ns == stamp_ns {
+            return Ok(world_from_after);
+        }
+        let Some(&(before_ns, world_from_before)) =
+            after.checked_sub(1).and_then(|i| self.samples.get(i))
+        else {
+            // Before the first pose.
+            return if first_ns - stamp_ns <= max_outside_ns {
+                Ok(world_from_after)
+            } else {
+                Err(outside())
+            };
+        };
+        if after_ns - before_ns > max_gap_ns {
+            return Err(PoseLookupError::Gap {
+                stamp_ns,
+                before_ns,
+                after_ns,
+                max_gap_ns,
+            });
+        }
+        let fraction = (stamp_ns - before_ns) as f64 / (after_ns - before_ns) as f64;
+        Ok(interpolate_pose(
+            &world_from_before,
+            &world_from_after,
+            fraction,
+        ))
+    }
+}
+
+/// The pose `fraction` of the way from `a` (0) to `b` (1): translation interpolated
+/// linearly, rotation by slerp along the shorter arc (a quaternion and its negation are
+/// the same rotation).
+pub fn interpolate_pose(a: &Se3, b: &Se3, fraction: f64) -> Se3 {
+    // Slerp is undefined only for opposite quaternions, which the shorter arc rules out;
+    // the nearer pose stands in should rounding ever produce one.
+    a.try_lerp_slerp(b, fraction, f64::EPSILON)
+        .unwrap_or(if fraction < 0.5 { *a } else { *b })
+}
+
+/// One frame of an estimated trajectory beside the truth, for [`window_errors`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrajectoryFrame {
+    /// The frame's stamp.
+    pub stamp_ns: u64,
+    /// Estimated motion from the trajectory's first frame to this one (`cam_k_from_cam_0`),
+    /// the composition of the pair motions before it.
+    pub cam_from_cam0_est: Se3,
+    /// True pose of the camera at the frame.
+    pub world_from_cam_true: Se3,
+}
+
+/// Composes consecutive pair motions `cam_{k+1}_from_cam_k` into `cam_k_from_cam_0`,
+/// k = 0..=n (the first is the identity).
+pub fn compose_motions(cam1_from_cam0: &[Se3]) -> Vec<Se3> {
+    let mut out = Vec::with_capacity(cam1_from_cam0.len() + 1);
+    let mut cam_from_cam0 = Se3::identity();
+    out.push(cam_from_cam0);
+    for motion in cam1_from_cam0 {
+        cam_from_cam0 = motion * cam_from_cam0;
+        out.push(cam_from_cam0);
+    }
+    out
+}
+
+/// The relative pose errors over fixed time windows, as TUM's `evaluate_rpe.py
+/// --fixed_delta --delta W --delta_unit s`: for each frame i of a contiguous trajectory
+/// (stamps increasing) that has a frame at least `window_ns` later, the first such frame
+/// j; the estimated motion i → j against the true one. (TUM takes the frame nearest
+/// `stamp_i + W` and drops the windows that end on the last frame; with frames at a
+/// steady rate the two choose the same windows but at the end.)
+pub fn window_errors(frames: &[TrajectoryFrame], window_ns: u64) -> Vec<RelativePoseError> {
+    let mut errors = Vec::new();
+    for (i, fi) in frames.iter().enumerate() {
+        let end_ns = fi.stamp_ns.saturating_add(window_ns.max(1));
+        let j = i + frames[i..].partition_point(|f| f.stamp_ns < end_ns);
+        let Some(fj) = frames.get(j) else {
+            break;
+        };
+        let est = fj.cam_from_cam0_est * fi.cam_from_cam0_est.inverse();
+        let truth = fj.world_from_cam_true.inverse() * fi.world_from_cam_true;
+        errors.push(relative_pose_error(&est, &truth));
+    }
+    errors
+}
+
+/// Summary of [`window_errors`] (the figures `evaluate_rpe.py` prints).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct WindowedRpe {
+    /// Windows scored.
+    pub windows: usize,
+    /// Mean translation error, metres; `None` without windows.
+    pub translation_mean_m: Option<f64>,
+    /// Root mean square translation error, metres.
+    pub translation_rmse_m: Option<f64>,
+    /// Mean rotation error, degrees.
+    pub rotation_mean_deg: Option<f64>,
+}
+
+/// Means and RMSE of window errors (pooled over any number of trajectories).
+pub fn summarize_windows(errors: &[RelativePoseError]) -> WindowedRpe {
+    let n = errors.len();
+    let mean = |f: &dyn Fn(&RelativePoseError) -> f64| {
+        (n > 0).then(|| errors.iter().map(f).sum::<f64>() / n as f64)
+    };
+    WindowedRpe {
+        windows: n,
+        translation_mean_m: mean(&|e| e.translation_m),
+        translation_rmse_m: mean(&|e| e.translation_m * e.translation_m).map(f64::sqrt),
+        rotation_mean_deg: mean(&|e| e.rotation_deg),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -394,5 +625,132 @@ mod tests {
         assert_eq!(s.translation_error_m, Some(0.02));
         assert_eq!(s.rigidity_mean_iou, None);
         assert_eq!(summarize(&[]).flow_epe_px, None);
+    }
+
+    /// A motion `cam1_from_cam0` of `t_mm` millimetres along x and `r_deg` about z.
+    fn motion(t_mm: [f64; 3], r_deg: f64) -> Se3 {
+        Se3::new(
+            Vector3::new(t_mm[0], t_mm[1], t_mm[2]) * 1e-3,
+            Vector3::new(0.0, 0.0, r_deg.to_radians()),
+        )
+    }
+
+    #[test]
+    fn pose_track_interpolates_and_refuses_far_stamps() {
+        // Proves the lookup: halfway (and a quarter of the way) between two samples the
+        // translation is interpolated linearly and the rotation by slerp; a sample's own
+        // stamp reads it back; a stamp 15 ms past an end holds the end pose, 25 ms is
+        // refused; a stamp inside a 100 ms gap is refused; the quaternion's sign does
+        // not matter (slerp takes the shorter arc).
+        let a = Se3::new(Vector3::new(1.0, 2.0, 3.0), Vector3::zeros());
+        let b = Se3::new(
+            Vector3::new(1.1, 2.0, 2.9),
+            Vector3::new(0.0, 0.0, 20f64.to_radians()),
+        );
+        let ms = 1_000_000u64;
+        let base = 1_305_031_229_000_000_000u64;
+        let track = PoseTrack::new([(base + 10 * ms, b), (base, a), (base + 110 * ms, b)]);
+        assert_eq!(track.len(), 3);
+        assert_eq!(track.span_ns(), Some((base, base + 110 * ms)));
+        let at = |t: u64| track.world_from_camera_at(t, DEFAULT_MAX_OUTSIDE_NS, DEFAULT_MAX_GAP_NS);
+        let half = at(base + 5 * ms).unwrap();
+        assert!((half.translation.vector - Vector3::new(1.05, 2.0, 2.95)).norm() < 1e-12);
+        assert!((half.rotation.angle().to_degrees() - 10.0).abs() < 1e-9);
+        let quarter = at(base + 2_500_000).unwrap();
+        assert!((quarter.rotation.angle().to_degrees() - 5.0).abs() < 1e-9);
+        assert!((quarter.translation.vector.x - 1.025).abs() < 1e-12);
+        assert_eq!(at(base + 10 * ms).unwrap(), b);
+        assert_eq!(at(base - 15 * ms).unwrap(), a);
+        assert_eq!(at(base + 125 * ms).unwrap(), b);
+        assert!(matches!(
+            at(base - 25 * ms),
+            Err(PoseLookupError::OutsideSpan { .. })
+        ));
+        let past = at(base + 135 * ms).unwrap_err();
+        assert!(past.to_string().contains("25.0 ms outside"), "{past}");
+        assert!(matches!(
+            at(base + 60 * ms),
+            Err(PoseLookupError::Gap { before_ns, after_ns, .. })
+                if (before_ns, after_ns) == (base + 10 * ms, base + 110 * ms)
+        ));
+        assert_eq!(
+            PoseTrack::default().world_from_camera_at(base, 1, 1),
+            Err(PoseLookupError::Empty)
+        );
+        // The same rotation written with the negated quaternion (TUM's files flip signs).
+        let negated = Se3::from_parts(
+            b.translation,
+            nalgebra::UnitQuaternion::new_unchecked(-b.rotation.into_inner()),
+        );
+        let half_negated = interpolate_pose(&a, &negated, 0.5);
+        assert!(half_negated.rotation.angle_to(&half.rotation) < 1e-12);
+    }
+
+    /// A 10 Hz trajectory of 21 frames (2 s) moving by `truth` every pair, estimated as
+    /// `estimate(k)` for pair k.
+    fn trajectory(truth: Se3, estimate: impl Fn(usize) -> Se3) -> Vec<TrajectoryFrame> {
+        let pairs: Vec<Se3> = (0..20).map(estimate).collect();
+        let mut world_from_cam = Se3::new(Vector3::new(1.0, 0.5, 1.5), Vector3::new(0.3, 0.2, 0.1));
+        let mut frames = Vec::new();
+        for (k, cam_from_cam0_est) in compose_motions(&pairs).into_iter().enumerate() {
+            frames.push(TrajectoryFrame {
+                stamp_ns: 1_000_000_000 + k as u64 * 100_000_000,
+                cam_from_cam0_est,
+                world_from_cam_true: world_from_cam,
+            });
+            world_from_cam *= truth.inverse();
+        }
+        frames
+    }
+
+    #[test]
+    fn window_rpe_of_constructed_trajectories() {
+        // Proves the 1 s windows: 21 frames at 10 Hz give 11 windows of 10 pairs (frame i
+        // to i + 10); an exact estimate scores 0; a bias of 1 mm per pair on a pure
+        // translation adds up to 10 mm per window; 0.1° per pair on a still camera to 1°;
+        // a bias on pair 0 alone reaches only window 0 (mean 1/11 mm, RMSE sqrt(1/11) mm).
+        let second = 1_000_000_000;
+        let truth = motion([3.0, -1.0, 2.0], 2.0);
+        let exact = window_errors(&trajectory(truth, |_| truth), second);
+        assert_eq!(exact.len(), 11);
+        let s = summarize_windows(&exact);
+        assert_eq!(s.windows, 11);
+        assert!(s.translation_rmse_m.unwrap() < 1e-12 && s.rotation_mean_deg.unwrap() < 1e-9);
+
+        let step = motion([3.0, 0.0, 0.0], 0.0);
+        let biased = motion([4.0, 0.0, 0.0], 0.0);
+        let s = summarize_windows(&window_errors(&trajectory(step, |_| biased), second));
+        assert!(
+            (s.translation_mean_m.unwrap() - 0.010).abs() < 1e-12,
+            "{s:?}"
+        );
+        assert!((s.translation_rmse_m.unwrap() - 0.010).abs() < 1e-12);
+        assert!(s.rotation_mean_deg.unwrap() < 1e-9);
+
+        let still = Se3::identity();
+        let turning = motion([0.0; 3], 0.1);
+        let s = summarize_windows(&window_errors(&trajectory(still, |_| turning), second));
+        assert!((s.rotation_mean_deg.unwrap() - 1.0).abs() < 1e-9, "{s:?}");
+        assert!(s.translation_mean_m.unwrap() < 1e-12);
+
+        let first_off = |k: usize| if k == 0 { biased } else { step };
+        let s = summarize_windows(&window_errors(&trajectory(step, first_off), second));
+        assert_eq!(s.windows, 11);
+        assert!(
+            (s.translation_mean_m.unwrap() - 0.001 / 11.0).abs() < 1e-12,
+            "{s:?}"
+        );
+        assert!((s.translation_rmse_m.unwrap() - 0.001 / 11f64.sqrt()).abs() < 1e-12);
+
+        // A window longer than the trajectory has none; half a second has 16.
+        assert_eq!(
+            window_errors(&trajectory(truth, |_| truth), 3 * second).len(),
+            0
+        );
+        assert_eq!(
+            window_errors(&trajectory(truth, |_| truth), second / 2).len(),
+            16
+        );
+        assert_eq!(summarize_windows(&[]), WindowedRpe::default());
     }
 }
