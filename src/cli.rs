@@ -64,7 +64,8 @@ pub enum Command {
     Flow(FlowArgs),
     /// Train the Rigidity-Transform Network on synthetic pairs generated in memory.
     Train(TrainArgs),
-    /// Score a processed log against ground truth (the paper's metrics, tables 1-3).
+    /// Score a processed log against ground truth: the paper's metrics (tables 1-3) on a
+    /// synth log, or the camera motion's RPE on a recording with true poses on /tf.
     Eval(EvalArgs),
     /// Render a synthetic dynamic RGB-D sequence with exact ground truth (flow, rigidity,
     /// occlusion, camera motion), REFRESH-like, into a log; or a training set of pairs.
@@ -585,14 +586,25 @@ pub struct EvalArgs {
     /// split); a table per log follows.
     #[arg(value_name = "OUT.mcap", required = true, num_args = 1..)]
     pub outputs: Vec<PathBuf>,
-    /// The log with ground truth (/gt/* and the RGB-D stream), e.g. from `rigidflow
-    /// synth`: one per output, in the same order (`--gt A.mcap B.mcap` or `--gt A.mcap
-    /// --gt B.mcap`).
+    /// The log with ground truth and the RGB-D stream: one per output, in the same order
+    /// (`--gt A.mcap B.mcap` or `--gt A.mcap --gt B.mcap`). Either synth ground truth
+    /// (/gt/*, from `rigidflow synth`: flow, EF, PSF, RPE, rigidity IoU) or only camera
+    /// poses on /tf (world from the colour camera's optical frame, e.g. TUM's
+    /// groundtruth.txt via `rigidflow import tum`): then each pair's motion is scored
+    /// against the poses interpolated at its two image stamps (RPE per pair and over
+    /// --rpe-window-s windows, with the pair's rigid fraction); a stamp more than 20 ms
+    /// outside the poses, or in a gap of more than 50 ms between them, skips its pair.
+    /// All --gt logs must be of one kind.
     #[arg(long, value_name = "GT.mcap", required = true, num_args = 1..)]
     pub gt: Vec<PathBuf>,
     /// Print the per-pair and grouped metrics as JSON instead of tables.
     #[arg(long)]
     pub json: bool,
+    /// Poses ground truth: the window of the trajectory RPE, seconds (TUM's
+    /// `evaluate_rpe.py --fixed_delta --delta S --delta_unit s`): each frame against the
+    /// first frame at least S later, along the composed pair motions.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub rpe_window_s: f64,
     /// Stream selection in the ground-truth log.
     #[command(flatten)]
     pub stream: StreamArgs,
@@ -728,6 +740,12 @@ impl EvalArgs {
         }
         if self.outputs.len() > 1 && self.viz.wants_recording() {
             return Err("--rrd, --connect and --spawn record one log: give one output".into());
+        }
+        if !(self.rpe_window_s.is_finite() && self.rpe_window_s > 0.0) {
+            return Err(format!(
+                "--rpe-window-s {}: the window must be a positive number of seconds",
+                self.rpe_window_s
+            ));
         }
         Ok(())
     }

@@ -7,6 +7,9 @@
 //! It reads what `process` wrote (`/rigidflow/*`) and the ground truth (`/gt/*` and the
 //! RGB-D stream's depth and intrinsics), matched by frame t's stamp. The ground-truth
 //! motion fields are computed from the true depth and the true C1 (equations 4-5).
+//!
+//! A ground-truth log without `/gt/*` but with camera poses on `/tf` (a real recording,
+//! e.g. TUM RGB-D) is scored on the camera motion alone: see [`poses`].
 
 use anyhow::Context;
 use serde::Serialize;
@@ -20,6 +23,8 @@ use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{topics, LogReader};
 use crate::motion;
 use crate::pipeline::pair::PoseMethod;
+
+pub mod poses;
 
 /// The metrics of one pair.
 #[derive(Clone, Debug, Serialize)]
@@ -168,14 +173,72 @@ fn pose(m: Option<AuxMessage>, what: &str) -> anyhow::Result<crate::camera::Se3>
     }
 }
 
+/// What `eval` computed, by the kind of ground truth.
+#[derive(Clone, Debug)]
+pub enum Report {
+    /// Synth ground truth (`/gt/*`): the paper's metrics.
+    Synth(EvalReport),
+    /// Camera poses only (`/tf`): the camera motion's RPE and the rigid fractions.
+    Poses(poses::PoseEvalReport),
+}
+
+/// The kind of ground truth a log holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum GtKind {
+    /// `/gt/optical_flow`, `/gt/rigidity` and `/gt/camera_motion`.
+    Synth,
+    /// Camera poses on `/tf` only.
+    Poses,
+}
+
+impl GtKind {
+    fn describe(self) -> &'static str {
+        match self {
+            GtKind::Synth => "synth ground truth (/gt/*)",
+            GtKind::Poses => "only camera poses (/tf)",
+        }
+    }
+}
+
+/// One log scored, by the kind of its ground truth.
+enum Scored {
+    Synth(LogPairs),
+    Poses(poses::PoseLogPairs),
+}
+
 /// Computes the report: each output against its ground truth, then the groups over all.
-pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
+/// Every ground truth must be of one kind.
+pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Report> {
     args.check().map_err(anyhow::Error::msg)?;
-    let (mut pairs, mut logs, mut missing_buckets) = (Vec::new(), Vec::new(), [0; 3]);
+    let window_ns = (args.rpe_window_s * 1e9).round() as u64;
+    let (mut synth, mut posed) = (Vec::new(), Vec::new());
+    let mut first: Option<(GtKind, &std::path::Path)> = None;
     let files = args.outputs.iter().zip(&args.gt);
     for (log, (output, gt)) in files.enumerate() {
-        let scored = evaluate_log(log, output, gt, &args.stream)
+        let scored = evaluate_log(log, output, gt, &args.stream, window_ns, first)
             .with_context(|| format!("scoring {} against {}", output.display(), gt.display()))?;
+        match scored {
+            Scored::Synth(p) => {
+                first.get_or_insert((GtKind::Synth, gt));
+                synth.push((output.as_path(), gt.as_path(), p));
+            }
+            Scored::Poses(p) => {
+                first.get_or_insert((GtKind::Poses, gt));
+                posed.push((output.as_path(), gt.as_path(), p));
+            }
+        }
+    }
+    Ok(if posed.is_empty() {
+        Report::Synth(synth_report(synth))
+    } else {
+        Report::Poses(poses::report(posed, args.rpe_window_s))
+    })
+}
+
+/// The synth report over the scored logs, `(output, gt, pairs)` in order.
+fn synth_report(scored_logs: Vec<(&std::path::Path, &std::path::Path, LogPairs)>) -> EvalReport {
+    let (mut pairs, mut logs, mut missing_buckets) = (Vec::new(), Vec::new(), [0; 3]);
+    for (output, gt, scored) in scored_logs {
         for (all, here) in missing_buckets.iter_mut().zip(scored.missing_buckets) {
             *all += here;
         }
@@ -200,40 +263,76 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<EvalReport> {
         }
     }
     groups.push(group("all", &pairs.iter().collect::<Vec<_>>(), missing));
-    Ok(EvalReport {
+    EvalReport {
         pairs,
         groups,
         logs,
         missing_pairs: missing,
-    })
+    }
 }
 
-/// Scores one output log against its ground truth; its pairs carry `log`.
+/// Scores one output log against its ground truth, synth or poses (which must be the
+/// kind of `first`'s, when given); its pairs carry `log`.
 fn evaluate_log(
     log: usize,
     output: &std::path::Path,
     gt_path: &std::path::Path,
     stream: &crate::cli::StreamArgs,
-) -> anyhow::Result<LogPairs> {
+    window_ns: u64,
+    first: Option<(GtKind, &std::path::Path)>,
+) -> anyhow::Result<Scored> {
     let gt_reader = LogReader::open(gt_path)?;
     let gt_scan = scan(&gt_reader, |_| {})?;
     if let Some(e) = gt_scan.damage {
         return Err(e).context("the ground-truth log is damaged");
     }
-    for t in [
+    let lacking = [
         topics::GT_OPTICAL_FLOW,
         topics::GT_RIGIDITY,
         topics::GT_CAMERA_MOTION,
-    ] {
-        anyhow::ensure!(
-            gt_scan.topics.iter().any(|x| x.topic == t),
-            "{}: no ground truth on {t}; logs made by `rigidflow synth` have it",
+    ]
+    .into_iter()
+    .find(|t| !gt_scan.topics.iter().any(|x| x.topic == *t));
+    let kind = match lacking {
+        None => GtKind::Synth,
+        Some(_) if !gt_scan.transforms.is_empty() => GtKind::Poses,
+        Some(t) => anyhow::bail!(
+            "{}: no ground truth on {t}; logs made by `rigidflow synth` have it; nor camera \
+             poses on /tf to score the camera motion against, which `rigidflow import` writes \
+             from a data set's trajectory (e.g. TUM's groundtruth.txt)",
             gt_path.display()
+        ),
+    };
+    if let Some((first_kind, first_gt)) = first {
+        anyhow::ensure!(
+            kind == first_kind,
+            "{} has {} but {} has {}: evaluate the two kinds in separate runs",
+            gt_path.display(),
+            kind.describe(),
+            first_gt.display(),
+            first_kind.describe()
         );
     }
+    match kind {
+        GtKind::Synth => evaluate_synth_log(log, output, gt_path, &gt_reader, &gt_scan, stream)
+            .map(Scored::Synth),
+        GtKind::Poses => poses::evaluate_log(log, output, gt_path, &gt_scan, stream, window_ns)
+            .map(Scored::Poses),
+    }
+}
+
+/// Scores one output log against synth ground truth; its pairs carry `log`.
+fn evaluate_synth_log(
+    log: usize,
+    output: &std::path::Path,
+    gt_path: &std::path::Path,
+    gt_reader: &LogReader,
+    gt_scan: &crate::log::rgbd::LogScan,
+    stream: &crate::cli::StreamArgs,
+) -> anyhow::Result<LogPairs> {
     let streams = gt_scan.rgbd_streams(gt_path, &stream.options(None))?;
     let mut gt = AuxReader::new(
-        &gt_reader,
+        gt_reader,
         &[
             topics::GT_OPTICAL_FLOW,
             topics::GT_RIGIDITY,
@@ -254,7 +353,7 @@ fn evaluate_log(
     let mut missing = 0usize;
     let mut missing_buckets = [0usize; 3];
     let mut prev: Option<RgbdFrame> = None;
-    for frame in RgbdReader::new(&gt_reader, &streams)? {
+    for frame in RgbdReader::new(gt_reader, &streams)? {
         let frame = frame?;
         if let Some(f0) = prev.take() {
             let s = f0.stamp_ns;
@@ -396,7 +495,20 @@ fn log_to_rerun(rec: crate::viz::Recorder, report: &EvalReport) -> anyhow::Resul
 
 /// Runs `eval`: scores, records (one log only), prints tables or JSON.
 pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
-    let report = evaluate(args)?;
+    let report = match evaluate(args)? {
+        Report::Synth(report) => report,
+        Report::Poses(report) => {
+            if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
+                poses::log_to_rerun(rec, &report)?;
+            }
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                poses::print(&report);
+            }
+            return Ok(Outcome::Complete);
+        }
+    };
     if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
         log_to_rerun(rec, &report)?;
     }
