@@ -247,7 +247,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // The network's mask helps the pose only where its static pixels are the scene's:
     // a solve on every pixel that explains clearly more of the image within the flow's
     // error refutes it (a static room the network calls moving) and the check starts
-    // from that motion instead.
+    // from that motion instead, as where the mask is dropped: no check, no second
+    // refinement, the alignment on every pixel.
+    let mut mask_refuted = false;
     if let (Ok(first), Some(unc), Some(mask0), Some(verify), None) = (
         &result,
         &uncertainty,
@@ -270,17 +272,19 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             );
             if comparison.refutes_mask(&verify.refutation) {
                 result = Ok(alt);
+                mask_refuted = true;
             }
         }
     }
     // The checked mask the second refinement used (the RTN path with the check on).
     let mut checked: Option<Mask> = None;
-    if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None) = (
+    if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None, false) = (
         &result,
         inputs.rigidity0,
         cfg.verify,
         cfg.method,
         rigidity_dropped,
+        mask_refuted,
     ) {
         let ego = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &first.cam1_from_cam0)
             .map_err(|e| PairError::Inputs(e.to_string()))?;
@@ -362,8 +366,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     if let (Some(direct), Ok(r)) = (&cfg.direct, &result) {
         let support = match (&checked, rigidity_dropped) {
             (Some(mask), _) => Some(mask),
-            (None, None) => inputs.rigidity0,
-            (None, Some(_)) => None,
+            (None, None) if !mask_refuted => inputs.rigidity0,
+            (None, _) => None,
         };
         let input = DirectInput {
             intrinsics: f0.intrinsics,
@@ -383,10 +387,12 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // The output mask: the check once more, stricter, against the final motion, from the
     // mask the checked refinement used; or, where the mask was dropped (it left too few
     // static points) and the pose came from every pixel, from all rigid, as that pose
-    // assumed, instead of the mask the pose refuted.
+    // assumed, instead of the mask the pose refuted. A mask refuted by the all-pixel
+    // motion is still checked from (the calibrated decision below judges its regions).
     let output_mask0 = inputs.output_mask0();
     let check_from = match (output_mask0, &checked, rigidity_dropped, &result) {
         (Some(mask0), Some(_), _, _) => Some(std::borrow::Cow::Borrowed(mask0)),
+        (Some(mask0), None, None, Ok(_)) if mask_refuted => Some(std::borrow::Cow::Borrowed(mask0)),
         (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid_like(f0))),
         _ => None,
     };

@@ -512,18 +512,23 @@ pub struct MotionComparison {
 impl MotionComparison {
     /// Whether the all-pixel motion (second) refutes the network's mask (whose motion is
     /// first): it explains the image clearly better and most of what the network calls
-    /// moving, or the image overwhelmingly better. Where the network is right, a motion
-    /// of every pixel may explain a little more of the image (it takes in a slow mover)
-    /// but not the movers; where the network calls a static scene moving, the all-pixel
-    /// motion explains what it calls moving too.
+    /// moving, or the image overwhelmingly better, or both motions explain most of what
+    /// the network calls moving and the all-pixel one the image at least as well. Where
+    /// the network is right, a motion of every pixel may explain a little more of the
+    /// image (it takes in a slow mover) but not the movers; where the network calls a
+    /// static scene moving, the all-pixel motion explains what it calls moving too.
     pub fn refutes_mask(&self, rule: &RefutationRule) -> bool {
-        let [a, usable, _, _] = self.first.map(|v| v as f64);
+        let [a, usable, a_support, _] = self.first.map(|v| v as f64);
         let [b, _, b_support, usable_support] = self.second.map(|v| v as f64);
         let moving = usable - usable_support;
-        let explains_the_movers =
-            moving > 0.0 && (b - b_support) >= rule.explained_moving_from * moving;
+        let explains_the_movers = |e: f64, e_support: f64| {
+            moving > 0.0 && (e - e_support) >= rule.explained_moving_from * moving
+        };
         b > a + rule.overwhelming_margin * usable
-            || (b > a + rule.margin * usable && explains_the_movers)
+            || (b > a + rule.margin * usable && explains_the_movers(b, b_support))
+            // Both motions explain what the network calls moving: it moves with the
+            // camera, and every pixel conditions the motion better than the mask's.
+            || (b >= a && explains_the_movers(a, a_support) && explains_the_movers(b, b_support))
     }
 
     /// Whether the second motion explains the image about as well as the first (fewer
