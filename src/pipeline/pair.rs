@@ -707,6 +707,71 @@ mod tests {
         assert!(agree as f64 > 0.85 * n, "agreement {}", agree as f64 / n);
     }
 
+    /// A static room the network calls 70 % moving (a real sensor's failure: the network
+    /// trained on synthetic scenes) comes out rigid: the final motion explains the moving
+    /// region within the flow's error, so the region is static as a whole, and the pose is
+    /// the true one. With the calibrated decision off (no check) the network's call stands.
+    #[test]
+    fn a_static_room_the_network_calls_moving_comes_out_static() {
+        use crate::refine::test_scene::{pose_error, Scene};
+        let scene = Scene::room(160, 120, (0.75, 0.65), Se3::identity());
+        let (r0, r1) = (scene.render(0), scene.render(1));
+        let frame = |r: &crate::refine::test_scene::Frame, seq| RgbdFrame {
+            stamp_ns: seq,
+            seq,
+            color: r.color.clone(),
+            depth_m: r.depth.clone(),
+            intrinsics: scene.intrinsics,
+        };
+        let (f0, f1) = (frame(&r0, 0), frame(&r1, 1));
+        let mut wrong = Mask::filled(160, 120, 255);
+        for y in 0..120 {
+            for x in 0..112 {
+                *wrong.at_mut(x, y) = 0;
+            }
+        }
+        let inputs = PairInputs {
+            frame0: &f0,
+            frame1: &f1,
+            forward_flow: &r0.flow,
+            backward_flow: &r1.flow,
+            rigidity0: Some(&wrong),
+            rigidity1: Some(&wrong),
+            output_rigidity0: None,
+            init: Se3::identity(),
+        };
+        let pose = PoseConfig {
+            verify: Some(VerifyConfig::default()),
+            direct: None,
+            ..PoseConfig::default()
+        };
+        let result = estimate_pair(&pose, &inputs).unwrap();
+        let seen = r0.depth.data.iter().filter(|&&d| d > 0.0).count();
+        let rigid_seen = result
+            .rigidity
+            .data
+            .iter()
+            .zip(&r0.depth.data)
+            .filter(|(&m, &d)| d > 0.0 && refine::is_rigid(m))
+            .count();
+        assert!(
+            rigid_seen as f64 >= 0.99 * seen as f64,
+            "{rigid_seen} of {seen} seen pixels rigid"
+        );
+        let (t_err, r_err) = pose_error(&result.cam1_from_cam0, &scene.cam1_from_cam0);
+        assert!(
+            t_err < 1e-3 && r_err.to_degrees() < 0.05,
+            "{t_err} m, {} deg",
+            r_err.to_degrees()
+        );
+        let unchecked = PoseConfig {
+            verify: None,
+            ..pose
+        };
+        let kept = estimate_pair(&unchecked, &inputs).unwrap();
+        assert!(rigid_ratio(&kept.rigidity) < 0.4);
+    }
+
     /// `PoseMethod::Rtn` keeps the network's pose exactly (an off-by-a-centimetre `init`
     /// stays off: nothing refines it), composes the motion fields from it, and outputs the
     /// network's mask thresholded at `output_rigid_from`, unchecked; it is not a failure.
