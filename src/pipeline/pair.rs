@@ -260,6 +260,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         let mut all_pixels = refine_input;
         all_pixels.rigidity0 = None;
         all_pixels.rigidity1 = None;
+        // Same flows, same forward-backward occlusion.
+        all_pixels.occlusion = Some(&first.occlusion);
         if let Ok(alt) = refine::refine_camera_motion(&cfg.refine, &all_pixels, &inputs.init) {
             let comparison = unc.compare_motions(
                 &f0.intrinsics,

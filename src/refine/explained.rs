@@ -11,14 +11,21 @@
 //! - each pixel's forward-backward round trip `e(x) = |F(x) + B(x + F(x))|` (both flows'
 //!   errors added, about √2 times one flow's error);
 //! - the pair's noise floor, the median round trip of the consistent pixels turned into
-//!   a per-component standard deviation, which also covers errors both directions share;
-//! - a pixel whose round trip misses by more than the consistency threshold (occluded,
-//!   or leaving the image) has no usable flow: nothing can explain it, nothing refute it.
+//!   a per-component standard deviation, raised to a motion's own fit on the static
+//!   pixels where that is larger ([`FlowUncertainty::model_floor_px`]: a real camera is
+//!   not the model's pinhole);
+//! - a pixel whose round trip misses by more than a few pixels (occluded, or leaving the
+//!   image) has no usable flow: nothing can explain it, nothing refute it.
 //!
 //! The residual of a static pixel is then about Rayleigh-distributed with
 //! `σ(x)² = σ_floor² + e(x)² / 2`, and a pixel is *explained* by a motion when its
 //! residual is within `k σ(x)` (k = 3.5: a static pixel fails with probability
-//! `exp(−k²/2)` ≈ 0.2 %).
+//! `exp(−k²/2)` ≈ 0.2 %); a pixel without depth when its flow lands on its epipolar
+//! segment ([`motion_residuals_px`]). The pose stage (`pipeline::pair`) compares motions
+//! by the pixels they explain ([`FlowUncertainty::compare_motions`]) and judges the
+//! output mask's moving regions as a whole ([`calibrated_rigidity`]): real static
+//! surfaces have heavier tails than the Rayleigh, slow movers lighter ones, so a region's
+//! majority says more than any pixel.
 //!
 //! Pure functions of planes.
 
@@ -39,8 +46,9 @@ const RAYLEIGH_MEDIAN_PER_SIGMA: f32 = 1.177_410_1;
 pub struct ExplainConfig {
     /// A pixel is explained when its residual is within this many of its σ.
     pub k_sigma: f32,
-    /// Round trips above this have no usable flow, px (the refinement's consistency
-    /// threshold, [`crate::flow::consistency::DEFAULT_THRESHOLD_PX`], by default).
+    /// Flows whose round trip is within this measure the noise floor and vote when
+    /// motions are compared, px (the refinement's consistency threshold,
+    /// [`crate::flow::consistency::DEFAULT_THRESHOLD_PX`], by default).
     pub consistency_threshold_px: f32,
     /// Smallest noise floor, px: exact flows (ground truth) still carry float rounding
     /// and the depth's quantisation.
@@ -70,7 +78,7 @@ impl Default for ExplainConfig {
 #[derive(Clone, Debug)]
 pub struct FlowUncertainty {
     /// Each pixel's forward-backward round trip, px; NaN where the flow is unusable (the
-    /// round trip fails the consistency threshold or leaves the image).
+    /// round trip exceeds [`ExplainConfig::usable_round_trip_px`] or leaves the image).
     pub round_trip_px: Plane<f32>,
     /// The pair's noise floor: one flow component's σ shared by every pixel, px.
     pub floor_px: f32,
@@ -223,7 +231,8 @@ fn residual(flow: &[f32; 2], ego: &[f32; 2]) -> f32 {
 /// The calibrated output decision on a binary rigidity mask. Its moving pixels are
 /// grouped into regions on one surface of frame t's depth
 /// ([`MovingRegions::on_surfaces`]), and each region is judged as a whole by the pixels
-/// with a verdict: where at least `refuted_from` of them are [`EXPLAINED`], the camera
+/// with a verdict: where enough of them are [`EXPLAINED`] ([`RegionThresholds`]: more
+/// on a pair where the motion confirms much of the mask's moving claims), the camera
 /// motion explains the region and all of it is rigid (its pixels without a verdict
 /// too); otherwise it moves, all of it. A region is one rigid surface, so it is judged by
 /// its majority, not pixel by pixel: a slow mover's flow comes within the flow's error of
