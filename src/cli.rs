@@ -417,7 +417,11 @@ pub struct PipelineArgs {
     #[arg(long, value_name = "MODEL.safetensors")]
     pub model: Option<PathBuf>,
     /// Keep the RTN mask exactly as the network gave it: no geometric check of it against
-    /// the first camera motion and no second refinement.
+    /// the first camera motion, no second refinement, and no calibrated decision (by
+    /// default a solve on every pixel replaces the masked one where it explains the
+    /// image and the network's moving pixels within the flow's own error, and moving
+    /// regions the final motion explains are static; models/README.md, "Real
+    /// recordings").
     #[arg(long)]
     pub no_rigidity_check: bool,
     /// Use the RTN masks as thresholded, without moving their boundaries to the depth
