@@ -3,7 +3,9 @@
 //! forward flow into frame t+1 and the backward flow found there brings it back to
 //! within `threshold_px` of where it started.
 
-use crate::frame::{FlowField, Mask};
+use rayon::prelude::*;
+
+use crate::frame::{FlowField, Mask, Plane};
 
 /// The threshold the reference refinement uses, pixels.
 pub const DEFAULT_THRESHOLD_PX: f32 = 0.75;
@@ -44,31 +46,42 @@ pub fn sample_flow_bilinear(flow: &FlowField, x: f32, y: f32) -> Option<[f32; 2]
 /// [`OCCLUDED`] where the round trip misses by more than `threshold_px`, where the
 /// forward flow leaves the image, or where either flow is not finite; 0 elsewhere.
 pub fn occlusion_mask(forward: &FlowField, backward: &FlowField, threshold_px: f32) -> Mask {
-    use rayon::prelude::*;
-    let mut mask = Mask::filled(forward.width, forward.height, OCCLUDED);
+    let round_trip = round_trip_error_px(forward, backward);
+    let data = round_trip
+        .data
+        .iter()
+        .map(|&e| if e <= threshold_px { 0 } else { OCCLUDED })
+        .collect();
+    Mask {
+        width: forward.width,
+        height: forward.height,
+        data,
+    }
+}
+
+/// The forward-backward round-trip error of every pixel of frame t, px; NaN where the
+/// forward flow is not finite, leaves the image, or lands where the backward flow is
+/// not finite.
+pub fn round_trip_error_px(forward: &FlowField, backward: &FlowField) -> Plane<f32> {
+    let mut out = Plane::filled(forward.width, forward.height, f32::NAN);
     let width = forward.width.max(1);
-    // Rows are independent; each pixel's value depends only on its inputs, so the
-    // result is the same whatever the thread count.
-    mask.data
+    out.data
         .par_chunks_mut(width)
         .enumerate()
         .for_each(|(y, row)| {
-            for (x, out) in row.iter_mut().enumerate() {
+            for (x, o) in row.iter_mut().enumerate() {
                 let [du, dv] = *forward.at(x, y);
                 if !(du.is_finite() && dv.is_finite()) {
                     continue;
                 }
-                let (x1, y1) = (x as f32 + du, y as f32 + dv);
-                let Some([bu, bv]) = sample_flow_bilinear(backward, x1, y1) else {
-                    continue;
-                };
-                let (ex, ey) = (du + bu, dv + bv);
-                if (ex * ex + ey * ey).sqrt() <= threshold_px {
-                    *out = 0;
+                if let Some([bu, bv]) = sample_flow_bilinear(backward, x as f32 + du, y as f32 + dv)
+                {
+                    let (ex, ey) = (du + bu, dv + bv);
+                    *o = (ex * ex + ey * ey).sqrt();
                 }
             }
         });
-    mask
+    out
 }
 
 #[cfg(test)]

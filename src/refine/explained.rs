@@ -32,7 +32,7 @@
 use rayon::prelude::*;
 
 use crate::camera::{Intrinsics, Se3};
-use crate::flow::consistency::sample_flow_bilinear;
+use crate::flow::consistency::round_trip_error_px;
 use crate::frame::{DepthImage, FlowField, Mask, Plane};
 use crate::motion;
 use crate::refine::is_rigid;
@@ -87,31 +87,6 @@ pub struct FlowUncertainty {
     /// The consistency threshold of [`ExplainConfig`]: the pixels whose flow is good
     /// enough to measure the floor by.
     pub consistency_threshold_px: f32,
-}
-
-/// The forward-backward round-trip error of every pixel of frame t, px; NaN where the
-/// forward flow is not finite, leaves the image, or lands where the backward flow is
-/// not finite.
-pub fn round_trip_error_px(forward: &FlowField, backward: &FlowField) -> Plane<f32> {
-    let mut out = Plane::filled(forward.width, forward.height, f32::NAN);
-    let width = forward.width.max(1);
-    out.data
-        .par_chunks_mut(width)
-        .enumerate()
-        .for_each(|(y, row)| {
-            for (x, o) in row.iter_mut().enumerate() {
-                let [du, dv] = *forward.at(x, y);
-                if !(du.is_finite() && dv.is_finite()) {
-                    continue;
-                }
-                if let Some([bu, bv]) = sample_flow_bilinear(backward, x as f32 + du, y as f32 + dv)
-                {
-                    let (ex, ey) = (du + bu, dv + bv);
-                    *o = (ex * ex + ey * ey).sqrt();
-                }
-            }
-        });
-    out
 }
 
 /// The flow's uncertainty from its two directions (see the module comment). The same
