@@ -246,9 +246,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     };
     // The network's mask helps the pose only where its static pixels are the scene's:
     // a solve on every pixel that explains clearly more of the image within the flow's
-    // error refutes it (a static room the network calls moving) and the check starts
-    // from that motion instead, as where the mask is dropped: no check, no second
-    // refinement, the alignment on every pixel.
+    // error refutes it (a static room the network calls moving), and the pair goes on
+    // from that motion as where the mask is dropped: no check, no second refinement,
+    // the alignment on every pixel.
     let mut mask_refuted = false;
     if let (Ok(first), Some(unc), Some(mask0), Some(verify), None) = (
         &result,
