@@ -302,7 +302,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         let start = guided0.as_ref().unwrap_or(mask0);
         let fitted = uncertainty
             .as_ref()
-            .map(|u| with_model_floor(u, inputs.forward_flow, &ego, start));
+            .map(|u| with_model_floor(u, inputs.forward_flow, &ego, Some(start)));
         let mask = verify_rigidity(
             start,
             inputs.forward_flow,
@@ -400,21 +400,14 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     };
     // The final motion's own fit on the checked mask sets the floor of the output's
     // calibrated test (see `refine::explained`).
-    let fitted = match (&uncertainty, &checked) {
-        (Some(u), Some(mask)) => Some(with_model_floor(
+    let fitted = uncertainty.as_ref().map(|u| {
+        with_model_floor(
             u,
             inputs.forward_flow,
             &motion.ego_motion_flow,
-            mask,
-        )),
-        (Some(u), None) => Some(with_model_floor(
-            u,
-            inputs.forward_flow,
-            &motion.ego_motion_flow,
-            &all_rigid_like(f0),
-        )),
-        (None, _) => None,
-    };
+            checked.as_ref(),
+        )
+    });
     let mut rigidity = match (check_from, cfg.verify, output_mask0) {
         (Some(start), Some(verify), _) => verify_rigidity(
             &start,
@@ -500,12 +493,12 @@ fn network_pair(
 }
 
 /// `uncertainty` with its floor raised to the fit of the motion whose ego-motion flow
-/// is `ego` on the pixels `support` calls rigid.
+/// is `ego` on the pixels `support` calls rigid (on every pixel without one).
 fn with_model_floor(
     uncertainty: &FlowUncertainty,
     optical_flow: &FlowField,
     ego: &FlowField,
-    support: &Mask,
+    support: Option<&Mask>,
 ) -> FlowUncertainty {
     let floor = uncertainty.model_floor_px(optical_flow, ego, support);
     uncertainty.with_floor_at_least(floor.unwrap_or(0.0))
@@ -598,9 +591,7 @@ pub fn verify_rigidity(
         .zip(&ego_motion_flow.data)
         .enumerate();
     for (i, ((rigid, flow), ego)) in pixels {
-        let (ex, ey) = (flow[0] - ego[0], flow[1] - ego[1]);
-        // Flow differences are far from overflow; sqrt is much cheaper than hypot.
-        let residual_px = (ex * ex + ey * ey).sqrt();
+        let residual_px = explained::residual(flow, ego);
         if !residual_px.is_finite() {
             continue;
         }

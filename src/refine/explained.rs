@@ -198,7 +198,7 @@ pub fn motion_residuals_px(
 
 /// `|flow − ego|`, px (NaN when either is unknown).
 #[inline]
-fn residual(flow: &[f32; 2], ego: &[f32; 2]) -> f32 {
+pub(crate) fn residual(flow: &[f32; 2], ego: &[f32; 2]) -> f32 {
     let (ex, ey) = (flow[0] - ego[0], flow[1] - ego[1]);
     (ex * ex + ey * ey).sqrt()
 }
@@ -319,7 +319,7 @@ impl FlowUncertainty {
 
     /// How well a rigid camera motion fits a real sensor's static scene, as one flow
     /// component's σ, px: the median residual `|flow − ego|` of the usable pixels that
-    /// `support` calls rigid, turned into a Rayleigh σ. A real camera is not the
+    /// `support` calls rigid (every pixel without one), turned into a Rayleigh σ. A real camera is not the
     /// pinhole of the model (lens distortion, a rolling shutter, colour and depth taken
     /// at different instants), so its static pixels miss the best motion by more than
     /// their flow's round trip says; this measures by how much, on the pixels whose flow
@@ -329,11 +329,11 @@ impl FlowUncertainty {
         &self,
         optical_flow: &FlowField,
         ego_motion_flow: &FlowField,
-        support: &Mask,
+        support: Option<&Mask>,
     ) -> Option<f32> {
         let mut residuals: Vec<f32> = (0..optical_flow.len())
             .filter(|&i| {
-                support.data.get(i).is_some_and(|&v| is_rigid(v))
+                support.is_none_or(|m| m.data.get(i).is_some_and(|&v| is_rigid(v)))
                     && self.round_trip_px.data[i] <= self.consistency_threshold_px
             })
             .map(|i| residual(&optical_flow.data[i], &ego_motion_flow.data[i]))
@@ -679,15 +679,17 @@ mod tests {
             e[0] += if i % 2 == 0 { 1.0 } else { 3.0 };
         }
         let support = Mask::filled(64, 48, 255);
-        let floor = u.model_floor_px(&flow, &ego, &support).unwrap();
+        let floor = u.model_floor_px(&flow, &ego, Some(&support)).unwrap();
         assert!(
             (1.0..=3.0).contains(&(floor * RAYLEIGH_MEDIAN_PER_SIGMA)),
             "{floor}"
         );
         assert_eq!(
-            u.model_floor_px(&flow, &ego, &Mask::filled(64, 48, 0)),
+            u.model_floor_px(&flow, &ego, Some(&Mask::filled(64, 48, 0))),
             None
         );
+        // No support: every pixel, as the all-rigid support above.
+        assert_eq!(u.model_floor_px(&flow, &ego, None), Some(floor));
         assert!(u.with_floor_at_least(floor).floor_px >= floor);
     }
 }

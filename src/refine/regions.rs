@@ -4,6 +4,7 @@
 //! decision judges each region as a whole (`refine::explained`).
 
 use crate::frame::{DepthImage, Mask};
+use crate::motion::valid_depth;
 use crate::refine::is_rigid;
 
 /// The label of a rigid pixel in [`MovingRegions::label`].
@@ -33,7 +34,7 @@ impl MovingRegions {
         let d = &depth_m.data;
         Self::label(rigidity, |i, j| match (d.get(i), d.get(j)) {
             (Some(&a), Some(&b)) => {
-                let (va, vb) = (a > 0.0 && a.is_finite(), b > 0.0 && b.is_finite());
+                let (va, vb) = (valid_depth(a), valid_depth(b));
                 if va && vb {
                     a.max(b) <= a.min(b) * ratio
                 } else {
