@@ -186,6 +186,19 @@ pub enum PresetArg {
     High,
 }
 
+/// A trait of real recordings `synth --realism` can add.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RealismArg {
+    /// Static furniture near the camera.
+    NearStructure,
+    /// Hand-held turns and sway.
+    HandheldTurns,
+    /// Exposure and white-balance drift, vignetting, noise.
+    SensorColour,
+    /// All of them.
+    All,
+}
+
 /// `rigidflow synth`.
 #[derive(Debug, Args)]
 pub struct SynthArgs {
@@ -225,6 +238,13 @@ pub struct SynthArgs {
     /// Fraction of pairs whose camera pose does not change (the paper trains with 0.2).
     #[arg(long, default_value_t = 0.0, value_name = "F")]
     pub static_camera_fraction: f64,
+    /// Traits of real recordings to add, comma-separated: `near-structure` (static
+    /// furniture 0.8-2.5 m in front of the camera), `handheld-turns` (up to about 4°
+    /// and 5 cm a frame at 30 frames/s), `sensor-colour` (auto exposure and white
+    /// balance drifting, vignetting, noise), or `all`. Combine with `--depth-noise` for
+    /// a structured-light sensor's depth.
+    #[arg(long, value_enum, value_name = "TRAIT,...", value_delimiter = ',')]
+    pub realism: Vec<RealismArg>,
     /// How depth is written.
     #[arg(long, value_enum, default_value_t = DepthEncoding::F32M)]
     pub depth_encoding: DepthEncoding,
@@ -661,6 +681,11 @@ pub struct TrainArgs {
     /// pose (the paper's 0.2).
     #[arg(long, value_name = "P", default_value_t = 0.2)]
     pub identical_view_fraction: f64,
+    /// Probability of each trait of real recordings in a training pair, drawn
+    /// independently: static furniture near the camera, hand-held turns (frame
+    /// intervals 1 and 2 only) and sensor colour (see `synth --realism`).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub realism_probability: f64,
     /// Fraction of pairs whose camera pauses while the movers go on.
     #[arg(long, value_name = "P", default_value_t = 0.2)]
     pub static_camera_fraction: f64,

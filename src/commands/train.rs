@@ -69,6 +69,7 @@ fn fresh_config(args: &TrainArgs) -> TrainConfig {
         static_camera_fraction: args.static_camera_fraction,
         frame_intervals: args.frame_intervals.clone(),
         identical_view_fraction: args.identical_view_fraction,
+        realism_probability: args.realism_probability,
         ..TrainConfig::default()
     }
 }

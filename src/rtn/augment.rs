@@ -15,6 +15,7 @@
 //! needs no extra random state to repeat it.
 
 use super::RtnError;
+use crate::synth::Realism;
 
 /// The paper's frame intervals (keyframes 1, 2 and 5).
 pub const PAPER_FRAME_INTERVALS: [usize; 3] = [1, 2, 5];
@@ -71,6 +72,25 @@ pub fn is_identical_view(seed: u64, step: usize, slot: usize, fraction: f64) -> 
     let h = splitmix64(splitmix64(splitmix64(seed ^ 0x1de7_1ca1) ^ step as u64) ^ slot as u64);
     // The top 53 bits as a uniform double in [0, 1).
     ((h >> 11) as f64 / (1u64 << 53) as f64) < fraction
+}
+
+/// Largest frame interval whose examples get hand-held turns: the turns are defined
+/// per second, so at interval 5 a frame would turn up to 20°, beyond any real camera.
+pub const MAX_TURNS_INTERVAL: usize = 2;
+
+/// The real-recording traits of example `index` (see [`crate::synth::Realism`]): each
+/// on with probability `probability`, by a stateless hash of (seed, index, trait);
+/// hand-held turns only at frame intervals up to [`MAX_TURNS_INTERVAL`].
+pub fn realism_of(seed: u64, index: usize, probability: f64, interval: usize) -> Realism {
+    let draw = |t: u64| {
+        let h = splitmix64(splitmix64(splitmix64(seed ^ 0x4ea1_1577) ^ index as u64) ^ t);
+        probability > 0.0 && ((h >> 11) as f64 / (1u64 << 53) as f64) < probability
+    };
+    Realism {
+        near_structure: draw(1),
+        handheld_turns: draw(2) && interval <= MAX_TURNS_INTERVAL,
+        sensor_colour: draw(3),
+    }
 }
 
 #[cfg(test)]

@@ -64,6 +64,9 @@ struct ConfigRecord {
     backward_probability: f64,
     frame_intervals: Vec<usize>,
     identical_view_fraction: f64,
+    /// Absent in checkpoints written before the trait existed (they trained without).
+    #[serde(default)]
+    realism_probability: f64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -107,6 +110,7 @@ fn record_of(c: &TrainConfig) -> ConfigRecord {
         backward_probability: c.backward_probability,
         frame_intervals: c.frame_intervals.clone(),
         identical_view_fraction: c.identical_view_fraction,
+        realism_probability: c.realism_probability,
     }
 }
 
@@ -136,6 +140,7 @@ fn config_of(r: ConfigRecord, path: &Path) -> Result<TrainConfig, RtnError> {
         backward_probability: r.backward_probability,
         frame_intervals: r.frame_intervals,
         identical_view_fraction: r.identical_view_fraction,
+        realism_probability: r.realism_probability,
     })
 }
 

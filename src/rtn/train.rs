@@ -74,6 +74,9 @@ pub struct TrainConfig {
     pub frame_intervals: Vec<usize>,
     /// Probability of an identical-view example (paper: 0.2).
     pub identical_view_fraction: f64,
+    /// Probability of each real-recording trait of an example (near static furniture,
+    /// hand-held turns, sensor colour; [`crate::synth::Realism`]), drawn independently.
+    pub realism_probability: f64,
 }
 
 impl Default for TrainConfig {
@@ -103,6 +106,7 @@ impl TrainConfig {
             backward_probability: 0.5,
             frame_intervals: PAPER_FRAME_INTERVALS.to_vec(),
             identical_view_fraction: PAPER_IDENTICAL_VIEW_FRACTION,
+            realism_probability: 0.0,
         }
     }
 
@@ -278,6 +282,7 @@ pub(crate) fn example_base(cfg: &TrainConfig, index: usize) -> SynthConfig {
     base.depth_noise = cfg.mix_depth_noise && (index / presets) % 2 == 1;
     let interval = augment::interval_of(&cfg.frame_intervals, index, 2 * presets);
     base.fps = augment::keyframe_fps(base.fps, interval);
+    base.realism = augment::realism_of(cfg.seed, index, cfg.realism_probability, interval);
     base
 }
 
@@ -434,7 +439,7 @@ fn batch_loss(
     ))
 }
 
-fn check_config(cfg: &TrainConfig) -> Result<(), RtnError> {
+pub(crate) fn check_config(cfg: &TrainConfig) -> Result<(), RtnError> {
     cfg.rtn.validate()?;
     if cfg.batch == 0 || cfg.pairs == 0 || cfg.presets.is_empty() {
         return Err(RtnError::InvalidConfig(
@@ -446,11 +451,17 @@ fn check_config(cfg: &TrainConfig) -> Result<(), RtnError> {
             "lr must be > 0, backward probability in [0, 1]".into(),
         ));
     }
+    if !(0.0..=1.0).contains(&cfg.realism_probability) {
+        return Err(RtnError::InvalidConfig(format!(
+            "realism probability {} outside [0, 1]",
+            cfg.realism_probability
+        )));
+    }
     augment::check(&cfg.frame_intervals, cfg.identical_view_fraction)
 }
 
 /// Seed of the batch-order stream (epoch permutations and directions).
-fn order_rng(cfg: &TrainConfig) -> ChaCha8Rng {
+pub(crate) fn order_rng(cfg: &TrainConfig) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x05ee_d0fb_a7c4)
 }
 

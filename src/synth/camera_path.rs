@@ -67,6 +67,11 @@ pub(crate) struct CameraPath {
     target_base: Vector3<f64>,
     target: [Vec<SinTerm>; 3],
     roll: Vec<SinTerm>,
+    /// Hand-held turns about the camera's own x, y, z axes (radians), empty unless
+    /// [`CameraPath::with_handheld_turns`] added them.
+    turns: [Vec<SinTerm>; 3],
+    /// Hand-held sway of the camera centre per world axis (metres), likewise.
+    sway: [Vec<SinTerm>; 3],
 }
 
 /// Where the camera may be and where it should look.
@@ -157,15 +162,32 @@ impl CameraPath {
             target_base,
             target,
             roll,
+            turns: Default::default(),
+            sway: Default::default(),
         }
+    }
+
+    /// This path with the turns and sway of a camera held in the hand (drawn from `rng`
+    /// alone): about the camera's own axes, 0.3-1.2 Hz, so that at 30 frames/s a frame
+    /// turns up to about 4° (1.5° on average) and moves up to about 5 cm, as hand-held
+    /// recordings do (TUM fr1: 2.5-3.4° a frame).
+    pub(crate) fn with_handheld_turns(mut self, rng: &mut ChaCha8Rng) -> Self {
+        for axis in 0..3 {
+            // Roll (about the optical axis) is the smallest of a held camera's turns.
+            let amp = if axis == 2 { 0.1 } else { 0.22 };
+            self.turns[axis].push(SinTerm::random(rng, (0.02, amp), (0.3, 1.2)));
+            self.turns[axis].push(SinTerm::random(rng, (0.0, 0.3 * amp), (1.2, 2.5)));
+            self.sway[axis].push(SinTerm::random(rng, (0.0, 0.05), (0.3, 1.5)));
+        }
+        self
     }
 
     /// Camera centre in the world at `time_s`.
     pub(crate) fn position(&self, time_s: f64) -> Vector3<f64> {
         Vector3::new(
-            self.base.x + sum(&self.position[0], time_s),
-            self.base.y + sum(&self.position[1], time_s),
-            self.base.z + sum(&self.position[2], time_s),
+            self.base.x + sum(&self.position[0], time_s) + sum(&self.sway[0], time_s),
+            self.base.y + sum(&self.position[1], time_s) + sum(&self.sway[1], time_s),
+            self.base.z + sum(&self.position[2], time_s) + sum(&self.sway[2], time_s),
         )
     }
 
@@ -173,9 +195,9 @@ impl CameraPath {
     #[cfg(test)]
     pub(crate) fn reach(&self) -> Vector3<f64> {
         Vector3::new(
-            bound(&self.position[0]),
-            bound(&self.position[1]),
-            bound(&self.position[2]),
+            bound(&self.position[0]) + bound(&self.sway[0]),
+            bound(&self.position[1]) + bound(&self.sway[1]),
+            bound(&self.position[2]) + bound(&self.sway[2]),
         )
     }
 
@@ -207,8 +229,10 @@ impl CameraPath {
         let down = forward.cross(&right);
         let r = Matrix3::from_columns(&[right, down, forward]);
         let roll = sum(&self.roll, time_s);
+        let turn = |axis: usize| sum(&self.turns[axis], time_s);
         let rot = Rotation3::from_matrix_unchecked(r)
-            * Rotation3::from_axis_angle(&Vector3::z_axis(), roll);
+            * Rotation3::from_axis_angle(&Vector3::z_axis(), roll)
+            * Rotation3::from_euler_angles(turn(0), turn(1), turn(2));
         Se3::from_parts(
             Translation3::from(eye),
             UnitQuaternion::from_rotation_matrix(&rot),
@@ -248,6 +272,35 @@ mod tests {
             }
             assert!(total > 0.05, "seed {seed} does not move");
         }
+    }
+
+    #[test]
+    fn handheld_turns_turn_like_a_handheld_recording() {
+        // Proves the hand-held turns reach real hand-held motion (TUM fr1: 2.5-3.4° a
+        // frame) without leaving it: at 30 frames/s the mean turn a frame is 0.8-2.5°,
+        // at least 5 % of the frames turn more than 2.5°, none more than 6° or 6 cm.
+        let (mut turns, mut over) = (Vec::new(), 0);
+        for seed in 0..40 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let path = CameraPath::random(&mut rng, &zone()).with_handheld_turns(&mut rng);
+            for i in 0..150 {
+                let a = path.world_from_camera(i as f64 / 30.0);
+                let b = path.world_from_camera((i + 1) as f64 / 30.0);
+                let rel = b.inverse() * a;
+                let da = rel.rotation.angle().to_degrees();
+                assert!(da < 6.0, "seed {seed} frame {i}: {da} deg");
+                assert!(rel.translation.vector.norm() < 0.06);
+                over += usize::from(da > 2.5);
+                turns.push(da);
+            }
+        }
+        let mean = turns.iter().sum::<f64>() / turns.len() as f64;
+        assert!((0.8..2.5).contains(&mean), "mean turn {mean} deg");
+        assert!(
+            over * 20 >= turns.len(),
+            "{over} of {} above 2.5 deg",
+            turns.len()
+        );
     }
 
     #[test]

@@ -89,6 +89,35 @@ pub struct SynthConfig {
     /// Probability that a pair keeps the camera pose identical (the camera pauses while
     /// the movers go on); the paper trains with 20 % such pairs (section 4.1).
     pub static_camera_fraction: f64,
+    /// What of a real recording the sequence also imitates (all off by default: the
+    /// held-out sequences of models/README.md are rendered without).
+    pub realism: Realism,
+}
+
+/// Traits of real RGB-D recordings the generator can add on top of its rooms (each
+/// drawn from a random stream of its own, so switching one on leaves every other
+/// random choice of the sequence as it was).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Realism {
+    /// Static furniture between the camera and the room: a desk with things on it,
+    /// low cabinets, chairs and boxes 0.8-2.5 m from the camera, so near does not mean
+    /// moving (real rooms are seen at about 1.3 m, `synth`'s walls at about 3 m).
+    pub near_structure: bool,
+    /// A hand-held camera that turns and sways: up to about 4° and 5 cm a frame at
+    /// 30 frames/s (TUM fr1 turns 2.5-3.4° a frame), on top of the slow path.
+    pub handheld_turns: bool,
+    /// Colour of a consumer camera: auto exposure and white balance that drift between
+    /// frames, vignetting and sensor noise.
+    pub sensor_colour: bool,
+}
+
+impl Realism {
+    /// Every trait on.
+    pub const ALL: Realism = Realism {
+        near_structure: true,
+        handheld_turns: true,
+        sensor_colour: true,
+    };
 }
 
 /// Smallest image side the renderer accepts.
@@ -114,6 +143,7 @@ impl SynthConfig {
             fps: 30.0,
             depth_noise: false,
             static_camera_fraction: 0.0,
+            realism: Realism::default(),
         }
     }
 

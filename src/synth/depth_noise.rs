@@ -52,14 +52,14 @@ fn mix64(mut z: u64) -> u64 {
 
 /// Uniform in `[0, 1)` for pixel `i`, stream `s` of the frame seeded by `seed`.
 #[inline]
-fn uniform(seed: u64, i: usize, s: u64) -> f64 {
+pub(crate) fn uniform(seed: u64, i: usize, s: u64) -> f64 {
     let h = mix64(seed ^ mix64((i as u64) << 3 ^ s));
     (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
 }
 
 /// Standard normal for pixel `i` (Box-Muller).
 #[inline]
-fn standard_normal(seed: u64, i: usize) -> f64 {
+pub(crate) fn standard_normal(seed: u64, i: usize) -> f64 {
     let u1 = uniform(seed, i, 1).max(1e-300);
     let u2 = uniform(seed, i, 2);
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()

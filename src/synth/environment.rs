@@ -83,8 +83,14 @@ fn footprint(c: [f64; 2], hx: f64, hy: f64) -> [f64; 4] {
     [c[0] - hx, c[0] + hx, c[1] - hy, c[1] + hy]
 }
 
-/// Builds the static environment into `scene` (as object 0, the room as primitive 0).
-pub(crate) fn build_environment(rng: &mut ChaCha8Rng, scene: &mut Scene) -> Layout {
+/// Builds the static environment into `scene` (as object 0, the room as primitive 0);
+/// with `near`, also static furniture in front of the camera, drawn from `near` alone
+/// (so the room, the lights and the camera zone are those of the same seed without).
+pub(crate) fn build_environment<'a>(
+    rng: &'a mut ChaCha8Rng,
+    scene: &'a mut Scene,
+    near: Option<&'a mut ChaCha8Rng>,
+) -> Layout {
     let w: f64 = rng.random_range(3.6..8.0);
     let d = rng.random_range(4.6..9.0);
     let h = rng.random_range(2.4..3.2);
@@ -200,26 +206,7 @@ pub(crate) fn build_environment(rng: &mut ChaCha8Rng, scene: &mut Scene) -> Layo
                         ),
                     );
                 }
-                _ => {
-                    // A pile of boxes.
-                    let m = b.material(MaterialUse::Clutter);
-                    let mut z = 0.0;
-                    for _ in 0..b.rng.random_range(1..4) {
-                        let bh = b.rng.random_range(0.1..0.35);
-                        let twist: f64 = b.rng.random_range(-0.3..0.3);
-                        // Shrink the turned box until it fits its footprint.
-                        let (sn, cs) = twist.abs().sin_cos();
-                        let fit = (hx / (hx * cs + hy * sn)).min(hy / (hx * sn + hy * cs));
-                        let s = b.rng.random_range(0.6..1.0) * fit;
-                        b.boxed(
-                            m,
-                            Vector3::new(c[0], c[1], z + 0.5 * bh),
-                            Vector3::new(hx * s, hy * s, 0.5 * bh),
-                            twist,
-                        );
-                        z += bh;
-                    }
-                }
+                _ => box_pile(&mut b, c, hx, hy),
             }
         }
     }
@@ -356,12 +343,97 @@ pub(crate) fn build_environment(rng: &mut ChaCha8Rng, scene: &mut Scene) -> Layo
         lamp: b.rng.random_range(0.4..1.2),
         tint: [1.0 + warm, 1.0, 1.0 - warm],
     };
+    if let Some(near_rng) = near {
+        let room_rng = std::mem::replace(&mut b.rng, near_rng);
+        near_structure(&mut b, &camera_zone, room_half);
+        b.rng = room_rng;
+    }
     let parts = std::mem::take(&mut b.parts);
     scene.push_static(&parts);
     Layout {
         room_half,
         camera_zone,
         free_floor,
+    }
+}
+
+/// Static furniture between the camera and the room (`Realism::near_structure`): 2-5
+/// desks with chairs, low cabinets, box piles and shelves 0.8-2.5 m beyond the camera's
+/// reach in the direction it looks, with things on their tops (a real desk or office
+/// is seen at about 1.3 m; without these, `synth`'s static scene is at about 3 m and
+/// only its movers are near).
+fn near_structure(b: &mut Builder, zone: &CameraZone, room_half: Vector3<f64>) {
+    let view = zone.look_at - zone.base;
+    let flat = Vector3::new(view.x, view.y, 0.0);
+    let forward = if flat.norm() > 1e-6 {
+        flat.normalize()
+    } else {
+        Vector3::y()
+    };
+    let lateral = Vector3::new(-forward.y, forward.x, 0.0);
+    let tops_before = b.tops.len();
+    let wanted = b.rng.random_range(2..6);
+    let mut placed = 0;
+    for _ in 0..6 * wanted {
+        if placed == wanted {
+            break;
+        }
+        let distance = zone.reach.y + b.rng.random_range(0.8..2.5);
+        let side = b.rng.random_range(-1.0..1.0) * (0.3 + 0.5 * distance);
+        let spot = zone.base + forward * distance + lateral * side;
+        let (hx, hy) = (b.rng.random_range(0.2..0.6), b.rng.random_range(0.2..0.45));
+        let along_y = b.rng.random_bool(0.5);
+        let c = [spot.x, spot.y];
+        let inside = c[0].abs() + hx < room_half.x - 0.05 && c[1].abs() + hy < room_half.y - 0.05;
+        if !inside || !b.reserve(footprint(c, hx, hy)) {
+            continue;
+        }
+        let inward = if along_y {
+            -c[0].signum()
+        } else {
+            -c[1].signum()
+        };
+        match b.rng.random_range(0..6) {
+            0..=1 => table(b, c, hx.max(0.25), hy.max(0.25), along_y),
+            // A room height of 1.6 m keeps the cabinet low enough to hold things.
+            2 => cabinet(b, c, hx, hy, 1.6, along_y, inward),
+            3..=4 => box_pile(b, c, hx, hy),
+            _ => shelf(b, c, hx, hy, 2.0 * room_half.z, along_y, inward),
+        }
+        placed += 1;
+    }
+    let tops = b.tops[tops_before..].to_vec();
+    for (fp, top_z) in tops {
+        for _ in 0..b.rng.random_range(1..4) {
+            let x = b
+                .rng
+                .random_range(fp[0] + 0.05..(fp[1] - 0.05).max(fp[0] + 0.06));
+            let y = b
+                .rng
+                .random_range(fp[2] + 0.05..(fp[3] - 0.05).max(fp[2] + 0.06));
+            small_item(b, [x, y], top_z, 0.25);
+        }
+    }
+}
+
+/// A pile of one to three boxes, each turned a little, inside the footprint `c ± (hx, hy)`.
+fn box_pile(b: &mut Builder, c: [f64; 2], hx: f64, hy: f64) {
+    let m = b.material(MaterialUse::Clutter);
+    let mut z = 0.0;
+    for _ in 0..b.rng.random_range(1..4) {
+        let bh = b.rng.random_range(0.1..0.35);
+        let twist: f64 = b.rng.random_range(-0.3..0.3);
+        // Shrink the turned box until it fits its footprint.
+        let (sn, cs) = twist.abs().sin_cos();
+        let fit = (hx / (hx * cs + hy * sn)).min(hy / (hx * sn + hy * cs));
+        let s = b.rng.random_range(0.6..1.0) * fit;
+        b.boxed(
+            m,
+            Vector3::new(c[0], c[1], z + 0.5 * bh),
+            Vector3::new(hx * s, hy * s, 0.5 * bh),
+            twist,
+        );
+        z += bh;
     }
 }
 
@@ -678,7 +750,7 @@ mod tests {
         // and that no static primitive except the room comes near the camera's reach.
         for seed in 0..20 {
             let mut scene = empty_scene();
-            let layout = build_environment(&mut ChaCha8Rng::seed_from_u64(seed), &mut scene);
+            let layout = build_environment(&mut ChaCha8Rng::seed_from_u64(seed), &mut scene, None);
             let n = scene.primitives.len();
             assert!(n >= 10, "seed {seed}: only {n} primitives");
             assert_eq!(scene.primitives[0].kind, ShapeKind::RoomInterior);

@@ -37,6 +37,7 @@ mod preview;
 mod raycast;
 mod render;
 mod scene;
+mod sensor_colour;
 mod sequence;
 mod shape;
 mod texture;
@@ -45,7 +46,7 @@ mod training;
 #[cfg(test)]
 mod tests;
 
-pub use config::{SynthConfig, SynthError, SynthPreset, MAX_FRAMES, MAX_SIDE, MIN_SIDE};
+pub use config::{Realism, SynthConfig, SynthError, SynthPreset, MAX_FRAMES, MAX_SIDE, MIN_SIDE};
 pub use preview::{contact_sheet, FlowToColor};
 pub use sequence::{
     non_rigid_ratio, SynthFrame, SynthFrames, SynthPairGt, SynthSequence, SynthStep, SynthView,

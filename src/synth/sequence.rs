@@ -19,6 +19,7 @@ use super::populate::{populate, PresetParams};
 use super::raycast::{FrameGeometry, NO_HIT};
 use super::render::{render, RenderBuffers};
 use super::scene::{Lighting, Placement, Scene, ROOM};
+use super::sensor_colour::sensor_colour;
 use super::shape::ShapeKind;
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, DepthImage, FlowField, Mask};
@@ -241,8 +242,14 @@ impl SynthSequence {
             lamp: 0.0,
             tint: [1.0; 3],
         });
-        let layout: Layout = build_environment(&mut rng, &mut scene);
-        let camera = CameraPath::random(&mut rng, &layout.camera_zone);
+        let mut near_rng = ChaCha8Rng::seed_from_u64(mix_seed(config.seed, 0x4ea7));
+        let near = config.realism.near_structure.then_some(&mut near_rng);
+        let layout: Layout = build_environment(&mut rng, &mut scene, near);
+        let mut camera = CameraPath::random(&mut rng, &layout.camera_zone);
+        if config.realism.handheld_turns {
+            let mut turn_rng = ChaCha8Rng::seed_from_u64(mix_seed(config.seed, 0x7a4d));
+            camera = camera.with_handheld_turns(&mut turn_rng);
+        }
         let camera_time_s = camera_times(
             config.frames,
             config.fps,
@@ -371,7 +378,10 @@ impl SynthSequence {
             c.width,
             c.height,
         );
-        let (buffers, color) = render(&self.scene, &geometry, &pose, &c.intrinsics);
+        let (buffers, mut color) = render(&self.scene, &geometry, &pose, &c.intrinsics);
+        if c.realism.sensor_colour {
+            sensor_colour(&mut color, mix_seed(c.seed, 0xc010), t as f64 / c.fps);
+        }
         let depth_exact_m = DepthImage {
             width: c.width,
             height: c.height,

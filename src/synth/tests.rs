@@ -343,3 +343,69 @@ fn stamps_poses_and_errors() {
     ));
     assert!(SynthSequence::new(&small(SynthPreset::Low, 1, 0, 32, 24)).is_err());
 }
+
+#[test]
+fn realism_brings_static_structure_near_and_leaves_the_rest_of_the_seed_alone() {
+    // Proves each trait of `Realism` does what it says and only that: near structure
+    // brings the static scene's median depth down by at least a fifth over 8 seeds
+    // (real rooms are seen at about 1.3 m), without changing the camera path; the
+    // hand-held turns change the path; sensor colour changes the colour, not the depth
+    // or the ground truth.
+    let (mut plain, mut near) = (Vec::new(), Vec::new());
+    for seed in 0..8 {
+        let c = small(SynthPreset::Mid, seed, 2, 64, 48);
+        let n = SynthConfig {
+            realism: Realism {
+                near_structure: true,
+                ..Realism::default()
+            },
+            ..c.clone()
+        };
+        let (a, b) = (
+            SynthSequence::new(&c).unwrap(),
+            SynthSequence::new(&n).unwrap(),
+        );
+        assert_eq!(
+            a.world_from_camera(1).unwrap(),
+            b.world_from_camera(1).unwrap()
+        );
+        for (seq, out) in [(&a, &mut plain), (&b, &mut near)] {
+            let f = seq.frame(0).unwrap();
+            out.extend(
+                f.depth_exact_m
+                    .data
+                    .iter()
+                    .zip(&f.rigidity.data)
+                    .filter(|(d, r)| **d > 0.0 && **r == 255)
+                    .map(|(d, _)| f64::from(*d)),
+            );
+        }
+        let turns = SynthConfig {
+            realism: Realism {
+                handheld_turns: true,
+                ..Realism::default()
+            },
+            ..c.clone()
+        };
+        let t = SynthSequence::new(&turns).unwrap();
+        assert_ne!(
+            a.world_from_camera(1).unwrap(),
+            t.world_from_camera(1).unwrap()
+        );
+        let colour = SynthConfig {
+            realism: Realism {
+                sensor_colour: true,
+                ..Realism::default()
+            },
+            ..c
+        };
+        let (fa, fc) = (
+            a.frame(0).unwrap(),
+            SynthSequence::new(&colour).unwrap().frame(0).unwrap(),
+        );
+        assert_ne!(fa.color, fc.color);
+        assert_eq!((&fa.depth_m, &fa.rigidity), (&fc.depth_m, &fc.rigidity));
+    }
+    let (p, n) = (median(plain), median(near));
+    assert!(n < 0.8 * p, "static median depth {p:.2} m → {n:.2} m");
+}
