@@ -64,6 +64,10 @@ pub enum Command {
     Flow(FlowArgs),
     /// Train the Rigidity-Transform Network on synthetic pairs generated in memory.
     Train(TrainArgs),
+    /// Fine-tune the RTN on your own camera's unlabelled logs, with targets from the
+    /// geometry (what the camera motion explains is static, what it clearly does not is
+    /// moving), mixed with the synthetic training pairs.
+    Adapt(AdaptArgs),
     /// Score a processed log against ground truth: the paper's metrics (tables 1-3) on a
     /// synth log, or the camera motion's RPE on a recording with true poses on /tf.
     Eval(EvalArgs),
@@ -728,6 +732,90 @@ pub struct TrainArgs {
     /// model's own validation set.
     #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "resume")]
     pub validate: Option<PathBuf>,
+}
+
+/// `rigidflow adapt`.
+#[derive(Debug, Args)]
+pub struct AdaptArgs {
+    /// Real RGB-D logs of the camera to adapt to (MCAP, as `process` reads them). Their
+    /// pairs are labelled by the geometry of the default `process` run with --model:
+    /// pixels the pair's camera motion explains within the flow's own error are static,
+    /// pixels whose consistent flow misses it by far are moving, the rest set no target.
+    #[arg(required = true, value_name = "LOG")]
+    pub logs: Vec<PathBuf>,
+    /// Where to write the adapted model (safetensors; `process --model` takes it).
+    #[arg(short, long, value_name = "MODEL.safetensors")]
+    pub output: PathBuf,
+    /// The model to start from (and to label with); default: the shipped one.
+    #[arg(long, value_name = "MODEL.safetensors")]
+    pub model: Option<PathBuf>,
+    /// At most this many real pairs, spread evenly over the logs' pairs (each takes
+    /// about 0.6 MB of memory and one `process` pair of time to label).
+    #[arg(long, value_name = "N", default_value_t = 400)]
+    pub max_pairs: usize,
+    /// Optimiser steps.
+    #[arg(long, value_name = "N", default_value_t = 300)]
+    pub steps: usize,
+    /// Pairs per step.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub batch: usize,
+    /// Real pairs per step; the rest are synthetic pairs with exact targets, which keep
+    /// what the network knows of movers.
+    #[arg(long, value_name = "N", default_value_t = 4)]
+    pub real_per_batch: usize,
+    /// Peak Adam learning rate (cosine decay to 5 % of it).
+    #[arg(long, default_value_t = 2e-4)]
+    pub lr: f64,
+    /// Seed of the synthetic pairs and of the batch draws.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Synthetic pairs held in memory (the shipped recipe's generator).
+    #[arg(long, value_name = "N", default_value_t = 600)]
+    pub synth_pairs: usize,
+    /// Where to run the fine-tuning: cpu, cuda, cuda:N or metal.
+    #[arg(long, default_value = "cpu")]
+    pub device: crate::rtn::DeviceSpec,
+    /// Folder of the checkpoints [default: the output with the extension .ckpt].
+    #[arg(long, value_name = "DIR")]
+    pub checkpoint_dir: Option<PathBuf>,
+    /// A checkpoint every N steps and at the end (0: only at the end).
+    #[arg(long, value_name = "N", default_value_t = 50)]
+    pub checkpoint_every: usize,
+    /// Checkpoints kept; older ones are deleted (0 keeps all).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub keep_checkpoints: usize,
+    /// Continue the run whose checkpoints are in the checkpoint folder (its newest; the
+    /// same logs and settings, --steps may grow). The result is bit-identical to an
+    /// uninterrupted run.
+    #[arg(long)]
+    pub resume: bool,
+    /// Synthetic validation pairs scored before and after (the shipped recipe's
+    /// validation set; 0: none): what the adaptation costs on synthetic scenes.
+    #[arg(long, value_name = "N", default_value_t = 24)]
+    pub validation_pairs: usize,
+    /// Also write each labelled pair's targets as a picture into DIR (frame t at the
+    /// network size: static green, moving red, no target dark), to see what the
+    /// network is taught.
+    #[arg(long, value_name = "DIR")]
+    pub targets_png: Option<PathBuf>,
+    /// Stream selection.
+    #[command(flatten)]
+    pub stream: StreamArgs,
+    /// Intrinsics instead of the logs' CameraInfo.
+    #[command(flatten)]
+    pub intrinsics: IntrinsicsArgs,
+}
+
+/// The pipeline settings of a plain `process` run with `--model model`.
+pub fn default_pipeline_args(model: Option<PathBuf>) -> PipelineArgs {
+    #[derive(clap::Parser)]
+    struct Defaults {
+        #[command(flatten)]
+        pipeline: PipelineArgs,
+    }
+    let mut pipeline = <Defaults as clap::Parser>::parse_from(["rigidflow"]).pipeline;
+    pipeline.model = model;
+    pipeline
 }
 
 /// A size `WxH` in pixels, both sides at least 1.

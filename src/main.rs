@@ -40,6 +40,7 @@ fn main() -> ExitCode {
         Some(Command::Eval(args)) => commands::eval::run(args),
         Some(Command::Flow(args)) => commands::flow::run(args),
         Some(Command::Train(args)) => commands::train::run(args),
+        Some(Command::Adapt(args)) => commands::adapt::run(args),
         Some(Command::View(args)) => commands::view::run(args),
         None => commands::sample::run(),
     };

@@ -1,5 +1,6 @@
 //! One module per command; each returns what happened so `main` can choose the exit code.
 
+pub mod adapt;
 pub mod eval;
 pub mod flow;
 pub mod import;

@@ -13,11 +13,13 @@
 //! - [`model`]: the inference API (both directions, masks at input resolution) and
 //!   safetensors I/O;
 //! - [`train`]: the paper's losses and Adam training on in-memory synthetic pairs;
+//! - [`adapt`]: fine-tuning on unlabelled real pairs with targets from the geometry;
 //! - [`adam`], [`augment`], [`checkpoint`], [`validate`], [`device`]: the training run's
 //!   optimiser (with inspectable state), the paper's data augmentation, resumable
 //!   checkpoints, periodic validation, and the candle device choice.
 
 pub mod adam;
+pub mod adapt;
 pub mod augment;
 pub mod checkpoint;
 pub mod device;

@@ -241,18 +241,24 @@ impl LrSchedule {
 }
 
 /// One encoded training example (both frames, both directions' targets).
+#[derive(Clone)]
 pub(crate) struct Example {
     pub(crate) frame0: EncodedFrame,
     pub(crate) frame1: EncodedFrame,
     /// Ground-truth camera motion of the pair.
     pub(crate) cam1_from_cam0: Se3,
     /// `[t, Θ]` of cam1_from_cam0 and of its inverse.
-    pose_forward: [f64; 6],
-    pose_backward: [f64; 6],
-    /// Rigid (1) / moving (0) labels at the network size for frame t and t+1.
+    pub(crate) pose_forward: [f64; 6],
+    pub(crate) pose_backward: [f64; 6],
+    /// Rigid (1) / moving (0) / no target ([`IGNORE_LABEL`]) labels at the network size
+    /// for frame t and t+1.
     pub(crate) labels0: Vec<u8>,
     pub(crate) labels1: Vec<u8>,
 }
+
+/// A label that sets no target: the pixel adds nothing to the rigidity loss (real
+/// pairs' pixels the geometry cannot decide, see [`super::adapt`]).
+pub(crate) const IGNORE_LABEL: u8 = 2;
 
 /// Labels (1 rigid) of a 255-rigid mask at `w × h` by nearest sampling.
 fn labels_at(mask: &Mask, w: usize, h: usize) -> Vec<u8> {
@@ -301,7 +307,8 @@ pub(crate) fn make_example(cfg: &TrainConfig, index: usize) -> Result<Example, R
     })
 }
 
-/// Majority labels of `labels` (`w × h`) over blocks of `f × f` (clipped at the border).
+/// Majority labels of `labels` (`w × h`) over blocks of `f × f` (clipped at the border),
+/// among the block's labelled pixels; a block without one is [`IGNORE_LABEL`].
 fn downsample_labels(labels: &[u8], w: usize, h: usize, f: usize) -> Vec<u8> {
     let (sw, sh) = (w.div_ceil(f), h.div_ceil(f));
     let mut out = Vec::with_capacity(sw * sh);
@@ -310,11 +317,18 @@ fn downsample_labels(labels: &[u8], w: usize, h: usize, f: usize) -> Vec<u8> {
             let (mut rigid, mut n) = (0usize, 0usize);
             for y in by * f..((by + 1) * f).min(h) {
                 for x in bx * f..((bx + 1) * f).min(w) {
-                    rigid += labels[y * w + x] as usize;
-                    n += 1;
+                    let v = labels[y * w + x];
+                    if v != IGNORE_LABEL {
+                        rigid += v as usize;
+                        n += 1;
+                    }
                 }
             }
-            out.push(u8::from(2 * rigid >= n));
+            out.push(if n == 0 {
+                IGNORE_LABEL
+            } else {
+                u8::from(2 * rigid >= n)
+            });
         }
     }
     out
@@ -329,15 +343,17 @@ fn huber(diff: &Tensor) -> candle_core::Result<Tensor> {
 }
 
 /// The class-balanced two-class cross-entropy of `[B, 2, h, w]` logits against labels
-/// (`B` planes of `h × w`, 1 rigid).
+/// (`B` planes of `h × w`, 1 rigid, [`IGNORE_LABEL`] left out).
 fn balanced_cross_entropy(logits: &Tensor, labels: &[Vec<u8>]) -> Result<Tensor, RtnError> {
     let (b, _, h, w) = logits.dims4()?;
-    let n = (b * h * w) as f32;
-    let rigid: usize = labels
-        .iter()
-        .map(|l| l.iter().map(|&v| v as usize).sum::<usize>())
-        .sum();
-    let moving = b * h * w - rigid;
+    let count = |class: u8| -> usize {
+        labels
+            .iter()
+            .map(|l| l.iter().filter(|&&v| v == class).count())
+            .sum()
+    };
+    let (rigid, moving) = (count(1), count(0));
+    let n = (rigid + moving) as f32;
     let weight_of = |count: usize| {
         if count == 0 {
             0.0
@@ -350,6 +366,9 @@ fn balanced_cross_entropy(logits: &Tensor, labels: &[Vec<u8>]) -> Result<Tensor,
     let mut weights = vec![0f32; b * h * w];
     for (bi, l) in labels.iter().enumerate() {
         for (i, &v) in l.iter().enumerate() {
+            if v == IGNORE_LABEL {
+                continue;
+            }
             let class = if v == 1 { RIGID_CLASS } else { 1 - RIGID_CLASS };
             onehot[(bi * 2 + class) * h * w + i] = 1.0;
             weights[bi * h * w + i] = if v == 1 { w_rigid } else { w_moving };
@@ -365,14 +384,14 @@ fn balanced_cross_entropy(logits: &Tensor, labels: &[Vec<u8>]) -> Result<Tensor,
 
 /// One batch entry: example index, backwards (t+1 → t), identical views.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Slot {
-    index: usize,
-    backward: bool,
-    identical: bool,
+pub(crate) struct Slot {
+    pub(crate) index: usize,
+    pub(crate) backward: bool,
+    pub(crate) identical: bool,
 }
 
 /// The paper's loss of a batch: `(total, pose part, rigidity part)`.
-fn batch_loss(
+pub(crate) fn batch_loss(
     net: &Rtn,
     cfg: &TrainConfig,
     examples: &[Example],
