@@ -761,7 +761,7 @@ pub struct AdaptArgs {
     pub batch: usize,
     /// Real pairs per step; the rest are synthetic pairs with exact targets, which keep
     /// what the network knows of movers.
-    #[arg(long, value_name = "N", default_value_t = 4)]
+    #[arg(long, value_name = "N", default_value_t = 2)]
     pub real_per_batch: usize,
     /// Peak Adam learning rate (cosine decay to 5 % of it).
     #[arg(long, default_value_t = 2e-4)]

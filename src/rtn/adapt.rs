@@ -323,7 +323,7 @@ pub struct AdaptConfig {
 }
 
 impl AdaptConfig {
-    /// The default run for a network of shape `rtn`: 300 steps of 8 pairs (4 real),
+    /// The default run for a network of shape `rtn`: 300 steps of 8 pairs (2 real),
     /// lr 2e-4 decaying to 5 %, 600 synthetic pairs of the shipped recipe.
     pub fn for_network(rtn: super::RtnConfig) -> Self {
         Self {
@@ -336,7 +336,7 @@ impl AdaptConfig {
                 pairs: 600,
                 ..TrainConfig::shipped()
             },
-            real_per_batch: 4,
+            real_per_batch: 2,
         }
     }
 }
