@@ -1,8 +1,10 @@
 //! `rigidflow adapt`: fine-tuning the RTN on unlabelled real logs. What a user relies on:
 //! the model it writes is one `process --model` takes, the same run gives the same file
 //! bit for bit, a run stopped and resumed gives the file of an uninterrupted one, and a
-//! checkpoint folder of another run or a bad log is refused with a clear error.
-//! (What adaptation does to the masks is measured in models/README.md, "Adaptation".)
+//! checkpoint folder of another run or a bad log is refused with a clear error; and the
+//! teacher works: adapting on a static room the network calls moving makes its own
+//! mask there static while it still finds movers. (The figures on held-out real pairs
+//! are in models/README.md, "Adaptation to a camera".)
 
 mod common;
 use common::*;
@@ -119,4 +121,96 @@ fn a_log_that_is_not_mcap_is_refused_naming_it() {
     assert_ne!(run.code, 0);
     assert!(run.stderr.contains("notes.mcap"), "{}", run.stderr);
     assert!(!out.exists(), "no model may be written");
+}
+
+/// The network's own mask (no check, no depth guide, its 0.5 threshold) of `model`.
+fn raw(input: &Path, out: &Path, model: Option<&Path>) {
+    let mut extra = vec![
+        "--no-rigidity-check",
+        "--no-depth-guide",
+        "--rigid-probability",
+        "0.5",
+    ];
+    if let Some(m) = model {
+        extra.extend(["--model", m.to_str().unwrap()]);
+    }
+    process_ok(input, out, &extra);
+}
+
+/// Mean rigid fraction of an output's masks, read by scripts/score_rigidity.py.
+fn rigid_mean(out: &Path) -> f64 {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/score_rigidity.py");
+    let run = std::process::Command::new(python())
+        .arg(&script)
+        .arg(out)
+        .output()
+        .expect("run score_rigidity.py");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let rigid: Vec<f64> = v["rigid"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    rigid.iter().sum::<f64>() / rigid.len() as f64
+}
+
+#[test]
+fn adapting_on_a_static_room_makes_the_networks_own_mask_static_and_keeps_movers() {
+    // The built-in sample is a static room the shipped network calls about 96 % moving.
+    // 40 steps on its 4 pairs (lr 1e-3, 16 synthetic pairs): the network's own mask there
+    // must come out at least 80 % rigid (the geometry's targets were learnt), and on a
+    // synthetic scene with movers (about half the pixels) its mask must still find them:
+    // mean IoU at least 0.4, where a mask that calls everything rigid scores about 0.25
+    // (0.55 measured; the shipped network 0.69).
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("adapted.safetensors");
+    let run = rigidflow(&[
+        "adapt",
+        sample().to_str().unwrap(),
+        "-o",
+        model.to_str().unwrap(),
+        "--steps",
+        "40",
+        "--lr",
+        "1e-3",
+        "--synth-pairs",
+        "16",
+        "--validation-pairs",
+        "0",
+        "--checkpoint-every",
+        "0",
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    let (before, after) = (
+        dir.path().join("before.mcap"),
+        dir.path().join("after.mcap"),
+    );
+    raw(&sample(), &before, None);
+    raw(&sample(), &after, Some(&model));
+    let (b, a) = (rigid_mean(&before), rigid_mean(&after));
+    assert!(
+        b < 0.3,
+        "the shipped network's own mask of the sample: {b:.3} rigid"
+    );
+    assert!(
+        a >= 0.8,
+        "after adapting on it: {a:.3} rigid (before {b:.3})"
+    );
+    let scene = dir.path().join("high.mcap");
+    synth_ok(&scene, ("high", "201", "6"), ("320", "240"), &[]);
+    let movers = dir.path().join("movers.mcap");
+    raw(&scene, &movers, Some(&model));
+    let iou = all(&eval(&movers, &scene))["rigidity_mean_iou"]
+        .as_f64()
+        .unwrap();
+    assert!(
+        iou >= 0.4,
+        "mean IoU {iou:.3} on a scene with movers after adapting"
+    );
 }
