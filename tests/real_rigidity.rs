@@ -40,8 +40,8 @@ fn fractions(v: &serde_json::Value, key: &str) -> Vec<f64> {
 /// Static real scenes: TUM fr1 (Kinect, fast handheld motion, 4 pairs) and the built-in
 /// sample (the same camera at 160×120) come out at least 99 % rigid on every pair;
 /// Redwood (rendered, with a glass door whose flow follows what is behind it) at least
-/// 95 % and 98 % on average. Before the calibrated decision TUM fr1's first two pairs
-/// came out 90 % moving.
+/// 95 % and 98 % on average; the sample's run prints no note of a dropped mask. Before
+/// the calibrated decision TUM fr1's first two pairs came out 90 % moving.
 #[test]
 fn static_real_scenes_come_out_static() {
     let dir = tempfile::tempdir().unwrap();
@@ -57,7 +57,16 @@ fn static_real_scenes_come_out_static() {
     }
     for (name, log, min, mean) in logs {
         let out = dir.path().join(format!("{name}-out.mcap"));
-        process_ok(&log, &out, &[]);
+        let run = process_ok(&log, &out, &[]);
+        if name == "sample" {
+            // The network calls this room moving, and the geometry refutes it: that is
+            // the calibrated decision at work, not a pose computed without help.
+            assert!(
+                !run.stderr.contains("refined without it"),
+                "the sample's run notes a dropped mask:\n{}",
+                run.stderr
+            );
+        }
         let rigid = fractions(&score(&out, None), "rigid");
         eprintln!("{name}: rigid fraction per pair {rigid:.4?}");
         assert_eq!(rigid.len(), 4, "{name}");

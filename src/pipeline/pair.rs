@@ -278,6 +278,32 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             }
         }
     }
+    // A mask dropped for too few static points that the motion of every pixel then
+    // refutes, by the output's own region rule with the network's moving claims as one
+    // region (a static room called moving), is the calibrated decision at work, not a
+    // pose computed without help: no note. One it does not refute (a scene that does
+    // move) keeps the note.
+    let drop_refuted = match (
+        rigidity_dropped,
+        &result,
+        &uncertainty,
+        inputs.rigidity0,
+        cfg.verify,
+    ) {
+        (Some(_), Ok(r), Some(unc), Some(mask0), Some(verify)) => unc
+            .compare_motions(
+                &f0.intrinsics,
+                &f0.depth_m,
+                inputs.forward_flow,
+                &r.cam1_from_cam0,
+                &r.cam1_from_cam0,
+                mask0,
+                4,
+            )
+            .second_explained_moving_share()
+            .is_some_and(|share| verify.regions.refutes(share)),
+        _ => false,
+    };
     // The checked mask the second refinement used (the RTN path with the check on).
     let mut checked: Option<Mask> = None;
     if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None, false) = (
@@ -353,6 +379,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
                 r.iterations,
                 true,
                 rigidity_dropped
+                    .filter(|_| !drop_refuted)
                     .map(|n| format!("the rigidity left {n} static points; refined without it")),
             ),
             Err(refine::RefineError::TooFewPoints { .. })
@@ -655,7 +682,8 @@ mod tests {
 
     /// A mask that calls every pixel moving is dropped (too few static points) and the
     /// pose comes from all pixels; the output rigidity is then the check of an all-rigid
-    /// start against that pose, not the refuted mask: on a synth pair with exact flow it
+    /// start against that pose, not the refuted mask, and the drop, refuted by the geometry,
+    /// leaves no note: on a synth pair with exact flow it
     /// matches the ground truth on most pixels (the dropped mask would score 0 on the
     /// static ones).
     #[test]
@@ -675,14 +703,10 @@ mod tests {
             ..PoseConfig::default()
         };
         let result = estimate_pair(&pose, &inputs).unwrap();
-        assert!(
-            result
-                .failure
-                .as_deref()
-                .is_some_and(|f| f.contains("refined without it")),
-            "{:?}",
-            result.failure
-        );
+        // The motion of every pixel explains most of what the mask called moving (the
+        // scene is mostly static): the drop is a refutation, with no note of it.
+        assert_eq!(result.failure, None);
+        assert!(result.refined);
         let truth = &steps[0].frame.rigidity;
         let (mut static_px, mut static_kept, mut agree) = (0usize, 0usize, 0usize);
         for (&out, &want) in result.rigidity.data.iter().zip(&truth.data) {

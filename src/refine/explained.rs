@@ -264,6 +264,17 @@ pub struct RegionThresholds {
     pub trusted_refuted_from: f64,
 }
 
+impl RegionThresholds {
+    /// Whether a moving claim of which the motion explains `explained_share` is refuted
+    /// by this rule, judged as one region (the claim's unexplained rest is what the
+    /// motion confirms of it).
+    pub fn refutes(&self, explained_share: f64) -> bool {
+        explained_share >= self.trusted_refuted_from
+            || (explained_share >= self.refuted_from
+                && 1.0 - explained_share < self.trusted_from_confirmed)
+    }
+}
+
 impl Default for RegionThresholds {
     fn default() -> Self {
         Self {
@@ -515,6 +526,14 @@ impl MotionComparison {
             || (b >= a && explains_the_movers(a, a_support) && explains_the_movers(b, b_support))
     }
 
+    /// The share of the usable pixels the network calls moving (off the support) that
+    /// the second motion explains; `None` without such a pixel.
+    pub fn second_explained_moving_share(&self) -> Option<f64> {
+        let [b, usable, b_support, usable_support] = self.second.map(|v| v as f64);
+        let moving = usable - usable_support;
+        (moving > 0.0).then(|| (b - b_support) / moving)
+    }
+
     /// Whether the second motion explains the image about as well as the first (fewer
     /// by at most `margin` of the usable pixels): a refinement on a small or degenerate
     /// set of points (a far plane) can fit them and miss the rest.
@@ -528,6 +547,17 @@ impl MotionComparison {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_moving_claim_is_refuted_by_the_region_bar() {
+        // Proves the two tiers of the region rule on one claim: refuted from 80 %
+        // explained; from 60 % only while the motion confirms (leaves unexplained) less
+        // than 30 % of it; not below.
+        let rule = RegionThresholds::default();
+        assert!(rule.refutes(0.85) && rule.refutes(0.8));
+        assert!(rule.refutes(0.76));
+        assert!(!rule.refutes(0.65) && !rule.refutes(0.5));
+    }
 
     /// A translation and its exact inverse round-trip to zero; a backward flow off by
     /// (0.3, 0.4) misses by 0.5; a forward flow leaving the image has no round trip.
