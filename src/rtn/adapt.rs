@@ -28,14 +28,14 @@ use rayon::prelude::*;
 
 use super::adam::Adam;
 use super::augment;
-use super::checkpoint::{prune_checkpoints, save_checkpoint, TrainState};
+use super::checkpoint::TrainState;
 use super::encode::encode_frame;
 use super::euler::vector_from_pose;
 use super::model::RtnModel;
 use super::network::Rtn;
 use super::train::{
-    batch_loss, check_config, make_example, Example, LrSchedule, Slot, TrainConfig, TrainEvent,
-    TrainOptions, IGNORE_LABEL,
+    check_config, checkpoint_if_due, make_example, optimiser_step, Example, LrSchedule, Slot,
+    TrainConfig, TrainEvent, TrainOptions, IGNORE_LABEL,
 };
 use super::validate::{evaluate, validation_set, ValidationReport};
 use super::RtnError;
@@ -464,46 +464,37 @@ pub(crate) fn adapt_with(
                 }
             })
             .collect();
-        let lr = schedule.lr_at(step);
-        opt.set_learning_rate(lr);
-        let (loss, _, _) = batch_loss(&net, synth, &examples, &batch)?;
-        let value = loss.to_scalar::<f32>()?;
-        if !value.is_finite() {
-            return Err(RtnError::Diverged(step));
-        }
-        opt.backward_step(&loss)?;
-        ema_loss = Some(ema_loss.map_or(value, |e: f32| 0.98 * e + 0.02 * value));
-        observe(TrainEvent::Step {
-            step,
-            loss: value,
-            lr,
-        });
+        let at = (step, schedule.lr_at(step));
+        optimiser_step(
+            &net,
+            synth,
+            &examples,
+            &batch,
+            &mut opt,
+            at,
+            &mut ema_loss,
+            &mut observe,
+        )?;
         let done = step + 1;
         let last = done == synth.steps;
         if last && !validation.is_empty() {
             let report = evaluate(&net, &validation, done)?;
             observe(TrainEvent::Validated(&report));
         }
-        if let Some(dir) = &opts.checkpoint_dir {
-            if last || (opts.checkpoint_every > 0 && done % opts.checkpoint_every == 0) {
-                let state = TrainState {
-                    config: synth.clone(),
-                    step: done,
-                    network: net.tensors()?,
-                    adam: opt.state()?,
-                    schedule,
-                    order_rng_word_pos: rng.get_word_pos(),
-                    order_remaining: Vec::new(),
-                    ema_loss,
-                };
-                let path = save_checkpoint(dir, &state)?;
-                prune_checkpoints(dir, opts.keep_checkpoints)?;
-                observe(TrainEvent::Checkpointed(&path));
-            }
-        }
+        checkpoint_if_due(opts, done, last, &mut observe, || {
+            Ok(TrainState {
+                config: synth.clone(),
+                step: done,
+                network: net.tensors()?,
+                adam: opt.state()?,
+                schedule,
+                order_rng_word_pos: rng.get_word_pos(),
+                order_remaining: Vec::new(),
+                ema_loss,
+            })
+        })?;
     }
-    let tensors = net.to_device(&Device::Cpu)?.tensors()?;
-    RtnModel::new(Rtn::from_tensors(synth.rtn, tensors)?)
+    RtnModel::new(net.to_device(&Device::Cpu)?)
 }
 
 /// The sidecar of an adaptation's checkpoint folder: what a resumed run must match

@@ -520,6 +520,56 @@ fn next_batch(
     batch
 }
 
+/// One optimiser step on `batch` at `(step, lr)`: the loss, Adam's update and the
+/// running mean of the loss, reported to `observe`; a loss that is not finite ends the
+/// run.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn optimiser_step(
+    net: &Rtn,
+    cfg: &TrainConfig,
+    examples: &[Example],
+    batch: &[Slot],
+    opt: &mut Adam,
+    (step, lr): (usize, f64),
+    ema_loss: &mut Option<f32>,
+    observe: &mut impl FnMut(TrainEvent<'_>),
+) -> Result<(), RtnError> {
+    opt.set_learning_rate(lr);
+    let (loss, _, _) = batch_loss(net, cfg, examples, batch)?;
+    let value = loss.to_scalar::<f32>()?;
+    if !value.is_finite() {
+        return Err(RtnError::Diverged(step));
+    }
+    opt.backward_step(&loss)?;
+    *ema_loss = Some(ema_loss.map_or(value, |e: f32| 0.98 * e + 0.02 * value));
+    observe(TrainEvent::Step {
+        step,
+        loss: value,
+        lr,
+    });
+    Ok(())
+}
+
+/// After `done` steps (`last`: the run's end): when `opts` asks for a checkpoint now,
+/// writes the state `state` makes, prunes the old ones and reports it.
+pub(crate) fn checkpoint_if_due(
+    opts: &TrainOptions,
+    done: usize,
+    last: bool,
+    observe: &mut impl FnMut(TrainEvent<'_>),
+    state: impl FnOnce() -> Result<TrainState, RtnError>,
+) -> Result<(), RtnError> {
+    let Some(dir) = &opts.checkpoint_dir else {
+        return Ok(());
+    };
+    if last || (opts.checkpoint_every > 0 && done.is_multiple_of(opts.checkpoint_every)) {
+        let path = save_checkpoint(dir, &state()?)?;
+        prune_checkpoints(dir, opts.keep_checkpoints)?;
+        observe(TrainEvent::Checkpointed(&path));
+    }
+    Ok(())
+}
+
 /// Trains an RTN from scratch on in-memory synthetic pairs on the CPU, without
 /// checkpoints or validation; `progress(step, loss)` is called after every step with
 /// the total loss of that step's batch.
@@ -616,19 +666,17 @@ pub fn train_with(
     for step in first_step..cfg.steps {
         let batch = next_batch(cfg, step, &mut rng, &mut order);
         let lr = schedule.lr_at(step);
-        opt.set_learning_rate(lr);
-        let (loss, _, _) = batch_loss(&net, cfg, &examples, &batch)?;
-        let value = loss.to_scalar::<f32>()?;
-        if !value.is_finite() {
-            return Err(RtnError::Diverged(step));
-        }
-        opt.backward_step(&loss)?;
-        ema_loss = Some(ema_loss.map_or(value, |e: f32| 0.98 * e + 0.02 * value));
-        observe(TrainEvent::Step {
-            step,
-            loss: value,
-            lr,
-        });
+        let at = (step, lr);
+        optimiser_step(
+            &net,
+            cfg,
+            &examples,
+            &batch,
+            &mut opt,
+            at,
+            &mut ema_loss,
+            &mut observe,
+        )?;
         let done = step + 1;
         let last = done == cfg.steps;
         if !validation.is_empty()
@@ -638,23 +686,18 @@ pub fn train_with(
             last_validated = Some(done);
             observe(TrainEvent::Validated(&report));
         }
-        if let Some(dir) = &opts.checkpoint_dir {
-            if last || (opts.checkpoint_every > 0 && done % opts.checkpoint_every == 0) {
-                let state = TrainState {
-                    config: cfg.clone(),
-                    step: done,
-                    network: net.tensors()?,
-                    adam: opt.state()?,
-                    schedule,
-                    order_rng_word_pos: rng.get_word_pos(),
-                    order_remaining: order.clone(),
-                    ema_loss,
-                };
-                let path = save_checkpoint(dir, &state)?;
-                prune_checkpoints(dir, opts.keep_checkpoints)?;
-                observe(TrainEvent::Checkpointed(&path));
-            }
-        }
+        checkpoint_if_due(opts, done, last, &mut observe, || {
+            Ok(TrainState {
+                config: cfg.clone(),
+                step: done,
+                network: net.tensors()?,
+                adam: opt.state()?,
+                schedule,
+                order_rng_word_pos: rng.get_word_pos(),
+                order_remaining: order.clone(),
+                ema_loss,
+            })
+        })?;
     }
     // A resumed run with nothing left to do still reports where it stands.
     if !validation.is_empty() && last_validated.is_none() && first_step == cfg.steps {

@@ -288,15 +288,7 @@ pub(crate) fn build_environment<'a>(
     let tops = b.tops.clone();
     for (fp, top_z) in tops {
         let n = b.rng.random_range(0..4);
-        for _ in 0..n {
-            let x = b
-                .rng
-                .random_range(fp[0] + 0.05..(fp[1] - 0.05).max(fp[0] + 0.06));
-            let y = b
-                .rng
-                .random_range(fp[2] + 0.05..(fp[3] - 0.05).max(fp[2] + 0.06));
-            small_item(&mut b, [x, y], top_z, 0.12);
-        }
+        items_on(&mut b, (fp, top_z), n, 0.12);
     }
 
     // A ceiling lamp.
@@ -403,16 +395,22 @@ fn near_structure(b: &mut Builder, zone: &CameraZone, room_half: Vector3<f64>) {
         placed += 1;
     }
     let tops = b.tops[tops_before..].to_vec();
-    for (fp, top_z) in tops {
-        for _ in 0..b.rng.random_range(1..4) {
-            let x = b
-                .rng
-                .random_range(fp[0] + 0.05..(fp[1] - 0.05).max(fp[0] + 0.06));
-            let y = b
-                .rng
-                .random_range(fp[2] + 0.05..(fp[3] - 0.05).max(fp[2] + 0.06));
-            small_item(b, [x, y], top_z, 0.25);
-        }
+    for top in tops {
+        let n = b.rng.random_range(1..4);
+        items_on(b, top, n, 0.25);
+    }
+}
+
+/// `n` small items of at most `max_size` at random spots of the top `(footprint, z)`.
+fn items_on(b: &mut Builder, (fp, top_z): ([f64; 4], f64), n: usize, max_size: f64) {
+    for _ in 0..n {
+        let x = b
+            .rng
+            .random_range(fp[0] + 0.05..(fp[1] - 0.05).max(fp[0] + 0.06));
+        let y = b
+            .rng
+            .random_range(fp[2] + 0.05..(fp[3] - 0.05).max(fp[2] + 0.06));
+        small_item(b, [x, y], top_z, max_size);
     }
 }
 
