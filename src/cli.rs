@@ -190,6 +190,16 @@ pub enum PresetArg {
     High,
 }
 
+/// The traits a list of [`RealismArg`] names.
+pub fn realism_of(list: &[RealismArg]) -> crate::synth::Realism {
+    let has = |t: RealismArg| list.iter().any(|r| *r == t || *r == RealismArg::All);
+    crate::synth::Realism {
+        near_structure: has(RealismArg::NearStructure),
+        handheld_turns: has(RealismArg::HandheldTurns),
+        sensor_colour: has(RealismArg::SensorColour),
+    }
+}
+
 /// A trait of real recordings `synth --realism` can add.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum RealismArg {
@@ -690,6 +700,9 @@ pub struct TrainArgs {
     /// intervals 1 and 2 only) and sensor colour (see `synth --realism`).
     #[arg(long, value_name = "P", default_value_t = 0.0)]
     pub realism_probability: f64,
+    /// Which traits --realism-probability draws (as `synth --realism`).
+    #[arg(long, value_enum, value_name = "TRAIT,...", value_delimiter = ',', default_values_t = [RealismArg::All])]
+    pub realism_traits: Vec<RealismArg>,
     /// Fraction of pairs whose camera pauses while the movers go on.
     #[arg(long, value_name = "P", default_value_t = 0.2)]
     pub static_camera_fraction: f64,

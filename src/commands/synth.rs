@@ -7,7 +7,7 @@ use anyhow::Context;
 use rayon::prelude::*;
 
 use super::Outcome;
-use crate::cli::{PresetArg, RealismArg, SynthArgs};
+use crate::cli::{PresetArg, SynthArgs};
 use crate::import::{
     DepthEncoding, CAMERA_FRAME, CAMERA_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, TF_TOPIC, WORLD_FRAME,
 };
@@ -31,12 +31,7 @@ fn config(args: &SynthArgs) -> anyhow::Result<SynthConfig> {
     cfg.fps = args.fps;
     cfg.depth_noise = args.depth_noise;
     cfg.static_camera_fraction = args.static_camera_fraction;
-    for r in &args.realism {
-        let all = *r == RealismArg::All;
-        cfg.realism.near_structure |= all || *r == RealismArg::NearStructure;
-        cfg.realism.handheld_turns |= all || *r == RealismArg::HandheldTurns;
-        cfg.realism.sensor_colour |= all || *r == RealismArg::SensorColour;
-    }
+    cfg.realism = crate::cli::realism_of(&args.realism);
     cfg.validate().context("invalid synth settings")?;
     Ok(cfg)
 }

@@ -70,6 +70,7 @@ fn fresh_config(args: &TrainArgs) -> TrainConfig {
         frame_intervals: args.frame_intervals.clone(),
         identical_view_fraction: args.identical_view_fraction,
         realism_probability: args.realism_probability,
+        realism_traits: crate::cli::realism_of(&args.realism_traits),
         ..TrainConfig::default()
     }
 }

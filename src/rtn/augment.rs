@@ -79,17 +79,22 @@ pub fn is_identical_view(seed: u64, step: usize, slot: usize, fraction: f64) -> 
 pub const MAX_TURNS_INTERVAL: usize = 2;
 
 /// The real-recording traits of example `index` (see [`crate::synth::Realism`]): each
-/// on with probability `probability`, by a stateless hash of (seed, index, trait);
-/// hand-held turns only at frame intervals up to [`MAX_TURNS_INTERVAL`].
-pub fn realism_of(seed: u64, index: usize, probability: f64, interval: usize) -> Realism {
+/// of `traits` on with probability `probability`, by a stateless hash of (seed, index,
+/// trait); hand-held turns only at frame intervals up to [`MAX_TURNS_INTERVAL`].
+pub fn realism_of(
+    seed: u64,
+    index: usize,
+    (probability, traits): (f64, Realism),
+    interval: usize,
+) -> Realism {
     let draw = |t: u64| {
         let h = splitmix64(splitmix64(splitmix64(seed ^ 0x4ea1_1577) ^ index as u64) ^ t);
         probability > 0.0 && ((h >> 11) as f64 / (1u64 << 53) as f64) < probability
     };
     Realism {
-        near_structure: draw(1),
-        handheld_turns: draw(2) && interval <= MAX_TURNS_INTERVAL,
-        sensor_colour: draw(3),
+        near_structure: traits.near_structure && draw(1),
+        handheld_turns: traits.handheld_turns && draw(2) && interval <= MAX_TURNS_INTERVAL,
+        sensor_colour: traits.sensor_colour && draw(3),
     }
 }
 

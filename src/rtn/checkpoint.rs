@@ -67,6 +67,13 @@ struct ConfigRecord {
     /// Absent in checkpoints written before the trait existed (they trained without).
     #[serde(default)]
     realism_probability: f64,
+    /// Near structure, hand-held turns, sensor colour (absent before: all three).
+    #[serde(default = "all_traits")]
+    realism_traits: [bool; 3],
+}
+
+fn all_traits() -> [bool; 3] {
+    [true; 3]
 }
 
 #[derive(Serialize, Deserialize)]
@@ -111,6 +118,11 @@ fn record_of(c: &TrainConfig) -> ConfigRecord {
         frame_intervals: c.frame_intervals.clone(),
         identical_view_fraction: c.identical_view_fraction,
         realism_probability: c.realism_probability,
+        realism_traits: [
+            c.realism_traits.near_structure,
+            c.realism_traits.handheld_turns,
+            c.realism_traits.sensor_colour,
+        ],
     }
 }
 
@@ -141,6 +153,11 @@ fn config_of(r: ConfigRecord, path: &Path) -> Result<TrainConfig, RtnError> {
         frame_intervals: r.frame_intervals,
         identical_view_fraction: r.identical_view_fraction,
         realism_probability: r.realism_probability,
+        realism_traits: crate::synth::Realism {
+            near_structure: r.realism_traits[0],
+            handheld_turns: r.realism_traits[1],
+            sensor_colour: r.realism_traits[2],
+        },
     })
 }
 

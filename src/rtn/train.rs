@@ -77,6 +77,8 @@ pub struct TrainConfig {
     /// Probability of each real-recording trait of an example (near static furniture,
     /// hand-held turns, sensor colour; [`crate::synth::Realism`]), drawn independently.
     pub realism_probability: f64,
+    /// Which traits `realism_probability` draws.
+    pub realism_traits: crate::synth::Realism,
 }
 
 impl Default for TrainConfig {
@@ -107,6 +109,7 @@ impl TrainConfig {
             frame_intervals: PAPER_FRAME_INTERVALS.to_vec(),
             identical_view_fraction: PAPER_IDENTICAL_VIEW_FRACTION,
             realism_probability: 0.0,
+            realism_traits: crate::synth::Realism::ALL,
         }
     }
 
@@ -288,7 +291,8 @@ pub(crate) fn example_base(cfg: &TrainConfig, index: usize) -> SynthConfig {
     base.depth_noise = cfg.mix_depth_noise && (index / presets) % 2 == 1;
     let interval = augment::interval_of(&cfg.frame_intervals, index, 2 * presets);
     base.fps = augment::keyframe_fps(base.fps, interval);
-    base.realism = augment::realism_of(cfg.seed, index, cfg.realism_probability, interval);
+    let realism = (cfg.realism_probability, cfg.realism_traits);
+    base.realism = augment::realism_of(cfg.seed, index, realism, interval);
     base
 }
 
