@@ -798,8 +798,8 @@ pub struct AdaptArgs {
     #[arg(long, value_name = "N", default_value_t = 3)]
     pub keep_checkpoints: usize,
     /// Continue the run whose checkpoints are in the checkpoint folder (its newest; the
-    /// same logs and settings, --steps may grow). The result is bit-identical to an
-    /// uninterrupted run.
+    /// same logs and settings). With the same --steps the result is bit-identical to an
+    /// uninterrupted run; a larger --steps continues it with a new decay.
     #[arg(long)]
     pub resume: bool,
     /// Synthetic validation pairs scored before and after (the shipped recipe's

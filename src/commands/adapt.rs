@@ -30,8 +30,8 @@ fn checkpoint_dir(args: &AdaptArgs) -> PathBuf {
         .unwrap_or_else(|| args.output.with_extension("ckpt"))
 }
 
-/// The real examples of every log, at most `args.max_pairs` spread evenly, and what
-/// their targets hold; `Ok(false)` in the flag when a log was only partly readable.
+/// The real examples of every log, at most `args.max_pairs` spread evenly, what their
+/// targets hold, and whether every log was read whole (false: data loss).
 fn real_examples(
     args: &AdaptArgs,
     rtn: &crate::rtn::RtnConfig,
