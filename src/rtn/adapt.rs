@@ -26,16 +26,14 @@ use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::adam::Adam;
 use super::augment;
 use super::checkpoint::TrainState;
 use super::encode::encode_frame;
 use super::euler::vector_from_pose;
 use super::model::RtnModel;
-use super::network::Rtn;
 use super::train::{
-    check_config, checkpoint_if_due, make_example, optimiser_step, Example, LrSchedule, Slot,
-    TrainConfig, TrainEvent, TrainOptions, IGNORE_LABEL,
+    check_config, checkpoint_if_due, make_example, network_on, optimiser_for, optimiser_step,
+    Example, LrSchedule, Slot, TrainConfig, TrainEvent, TrainOptions, IGNORE_LABEL,
 };
 use super::validate::{evaluate, validation_set, ValidationReport};
 use super::RtnError;
@@ -396,40 +394,23 @@ pub(crate) fn adapt_with(
     let validation = validation_set(&recipe, opts.validation_pairs)?;
     let mut rng = ChaCha8Rng::seed_from_u64(synth.seed ^ 0xada9_7000_0000);
     let (net, mut schedule, first_step, mut ema_loss) = match &resume {
-        None => {
-            let tensors = base.network().tensors()?;
-            let mut on_device = std::collections::BTreeMap::new();
-            for (name, t) in tensors {
-                on_device.insert(name, t.to_device(&opts.device)?);
-            }
-            (
-                Rtn::from_tensors(synth.rtn, on_device)?,
-                LrSchedule::fresh(synth),
-                0,
-                None,
-            )
-        }
+        None => (
+            network_on(synth.rtn, &base.network().tensors()?, &opts.device)?,
+            LrSchedule::fresh(synth),
+            0,
+            None,
+        ),
         Some(state) => {
-            let mut tensors = std::collections::BTreeMap::new();
-            for (name, t) in &state.network {
-                tensors.insert(name.clone(), t.to_device(&opts.device)?);
-            }
             rng.set_word_pos(state.order_rng_word_pos);
             (
-                Rtn::from_tensors(synth.rtn, tensors)?,
+                network_on(synth.rtn, &state.network, &opts.device)?,
                 state.schedule,
                 state.step,
                 state.ema_loss,
             )
         }
     };
-    if let Some(state) = &resume {
-        schedule = schedule.continued(state.step, synth.steps, opts.restart_lr);
-    }
-    let mut opt = Adam::new(net.named_trainable_vars(), synth.lr)?;
-    if let Some(state) = &resume {
-        opt.restore(&state.adam)?;
-    }
+    let mut opt = optimiser_for(&net, synth, opts, resume.as_ref(), &mut schedule)?;
     drop(resume);
     if !validation.is_empty() && first_step == 0 {
         let report: ValidationReport = evaluate(&net, &validation, 0)?;

@@ -524,6 +524,36 @@ fn next_batch(
     batch
 }
 
+/// A trainable network of shape `rtn` with (copies of) `tensors`, on `device`.
+pub(crate) fn network_on(
+    rtn: super::RtnConfig,
+    tensors: &std::collections::BTreeMap<String, Tensor>,
+    device: &Device,
+) -> Result<Rtn, RtnError> {
+    let mut on_device = std::collections::BTreeMap::new();
+    for (name, t) in tensors {
+        on_device.insert(name.clone(), t.to_device(device)?);
+    }
+    Rtn::from_tensors(rtn, on_device)
+}
+
+/// Adam over `net` at `cfg.lr`; continuing `resume`, with its moments restored and
+/// `schedule` re-planned to `cfg.steps` (see [`LrSchedule::continued`]).
+pub(crate) fn optimiser_for(
+    net: &Rtn,
+    cfg: &TrainConfig,
+    opts: &TrainOptions,
+    resume: Option<&TrainState>,
+    schedule: &mut LrSchedule,
+) -> Result<Adam, RtnError> {
+    let mut opt = Adam::new(net.named_trainable_vars(), cfg.lr)?;
+    if let Some(state) = resume {
+        *schedule = schedule.continued(state.step, cfg.steps, opts.restart_lr);
+        opt.restore(&state.adam)?;
+    }
+    Ok(opt)
+}
+
 /// One optimiser step on `batch` at `(step, lr)`: the loss, Adam's update and the
 /// running mean of the loss, reported to `observe`; a loss that is not finite ends the
 /// run.
@@ -639,27 +669,17 @@ pub fn train_with(
             None,
         ),
         Some(state) => {
-            let mut tensors = std::collections::BTreeMap::new();
-            for (name, t) in &state.network {
-                tensors.insert(name.clone(), t.to_device(&opts.device)?);
-            }
             rng.set_word_pos(state.order_rng_word_pos);
             order.clone_from(&state.order_remaining);
             (
-                Rtn::from_tensors(cfg.rtn, tensors)?,
+                network_on(cfg.rtn, &state.network, &opts.device)?,
                 state.schedule,
                 state.step,
                 state.ema_loss,
             )
         }
     };
-    if let Some(state) = &resume {
-        schedule = schedule.continued(state.step, cfg.steps, opts.restart_lr);
-    }
-    let mut opt = Adam::new(net.named_trainable_vars(), cfg.lr)?;
-    if let Some(state) = &resume {
-        opt.restore(&state.adam)?;
-    }
+    let mut opt = optimiser_for(&net, cfg, opts, resume.as_ref(), &mut schedule)?;
     drop(resume);
     observe(TrainEvent::Started {
         first_step,
