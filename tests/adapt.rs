@@ -139,24 +139,7 @@ fn raw(input: &Path, out: &Path, model: Option<&Path>) {
 
 /// Mean rigid fraction of an output's masks, read by scripts/score_rigidity.py.
 fn rigid_mean(out: &Path) -> f64 {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/score_rigidity.py");
-    let run = std::process::Command::new(python())
-        .arg(&script)
-        .arg(out)
-        .output()
-        .expect("run score_rigidity.py");
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
-    let rigid: Vec<f64> = v["rigid"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect();
+    let rigid = fractions(&score(out, None), "rigid");
     rigid.iter().sum::<f64>() / rigid.len() as f64
 }
 

@@ -10,33 +10,6 @@ mod common;
 use common::*;
 use std::path::Path;
 
-/// Per-pair rigid fractions (and box shares with `regions`) of an output, read by
-/// scripts/score_rigidity.py.
-fn score(out: &Path, regions: Option<(&Path, &str)>) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/score_rigidity.py");
-    let mut cmd = std::process::Command::new(python());
-    cmd.arg(&script).arg(out);
-    if let Some((file, scene)) = regions {
-        cmd.arg("--regions").arg(file).arg(scene);
-    }
-    let run = cmd.output().expect("run score_rigidity.py");
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    serde_json::from_slice(&run.stdout).expect("score_rigidity.py JSON")
-}
-
-fn fractions(v: &serde_json::Value, key: &str) -> Vec<f64> {
-    v[key]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-
 /// Static real scenes: TUM fr1 (Kinect, fast handheld motion, 4 pairs) and the built-in
 /// sample (the same camera at 160×120) come out at least 99 % rigid on every pair;
 /// Redwood (rendered, with a glass door whose flow follows what is behind it) at least

@@ -177,3 +177,31 @@ pub fn synth_ok(
     assert_eq!(run.code, 0, "synth: {}", run.stderr);
     run
 }
+
+/// Per-pair rigid fractions (and box shares with `regions`) of an output, read by
+/// scripts/score_rigidity.py.
+pub fn score(out: &Path, regions: Option<(&Path, &str)>) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/score_rigidity.py");
+    let mut cmd = std::process::Command::new(python());
+    cmd.arg(&script).arg(out);
+    if let Some((file, scene)) = regions {
+        cmd.arg("--regions").arg(file).arg(scene);
+    }
+    let run = cmd.output().expect("run score_rigidity.py");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_slice(&run.stdout).expect("score_rigidity.py JSON")
+}
+
+/// The per-pair figures under `key` of a [`score`] report.
+pub fn fractions(v: &serde_json::Value, key: &str) -> Vec<f64> {
+    v[key]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}
