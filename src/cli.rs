@@ -506,6 +506,18 @@ pub struct PipelineArgs {
     /// depend on it).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// Watchdog: a stage (or the log reader, or the output writer) busy on one pair for
+    /// longer than this is reported by name and pair, and the run ends with exit 3,
+    /// keeping the pairs finished before. Waiting for input is not counted.
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0, value_parser = parse_seconds)]
+    pub stall_timeout_s: f64,
+}
+
+impl PipelineArgs {
+    /// `--stall-timeout-s` as a duration.
+    pub fn stall_timeout(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(self.stall_timeout_s)
+    }
 }
 
 /// `rigidflow process`.
@@ -842,6 +854,15 @@ fn parse_size(s: &str) -> Result<(usize, usize), String> {
     }
 }
 
+/// A duration in seconds: positive and finite, at most a day.
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 86_400.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a duration in (0, 86400] seconds")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// A probability in (0, 1].
 fn parse_probability(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
@@ -956,6 +977,7 @@ impl PipelineArgs {
         if let Some(t) = self.threads {
             a.extend(["--threads".into(), t.to_string()]);
         }
+        a.extend(["--stall-timeout-s".into(), self.stall_timeout_s.to_string()]);
         a
     }
 }

@@ -38,7 +38,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     } else {
         Transport::local()
     };
-    let cfg = GraphConfig::live();
+    let cfg = GraphConfig::live().with_stall_timeout(p.stall_timeout());
     let from = match (&args.from, args.listen) {
         (Some(path), _) => Some(path.clone()),
         (None, false) => {

@@ -160,7 +160,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let result = match &transport {
         Some(transport) => graph::run_graph(
             transport,
-            &GraphConfig::offline(),
+            &GraphConfig::offline().with_stall_timeout(pipeline.stall_timeout()),
             stages,
             &stop,
             source,
@@ -175,7 +175,8 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     bar.finish_and_clear();
     let report = match result {
         Ok(r) => r,
-        Err(e) if pairs_written == 0 => {
+        // A stall keeps its (possibly empty) output: the run was cut short, not refused.
+        Err(e) if pairs_written == 0 && !matches!(e, PipelineError::Stalled(_)) => {
             writer.abandon();
             if let Some(rec) = recorder {
                 rec.abandon();
@@ -270,7 +271,7 @@ where
     };
     let result = graph::run_edges(
         &transport,
-        &GraphConfig::offline(),
+        &GraphConfig::offline().with_stall_timeout(pipeline.stall_timeout()),
         stop,
         &mut alive,
         source,
@@ -372,10 +373,16 @@ pub(super) fn edge(e: impl std::fmt::Display) -> PipelineError {
     PipelineError::Edge(e.to_string())
 }
 
-/// A flag set by SIGINT or SIGTERM (the run then stops reading and closes its output).
+/// A flag set by the first SIGINT or SIGTERM (the run then stops reading, finishes the
+/// pairs in flight within the watchdog's grace and closes its output); a second signal
+/// ends the process at once with exit 1, leaving the output as its `.partial` file.
 pub fn interrupt_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registered first, so it runs before the flag is set: it exits only when an
+        // earlier signal already set it.
+        signal_hook::flag::register_conditional_shutdown(signal, 1, Arc::clone(&flag))
+            .context("installing the SIGINT/SIGTERM handler")?;
         signal_hook::flag::register(signal, Arc::clone(&flag))
             .context("installing the SIGINT/SIGTERM handler")?;
     }

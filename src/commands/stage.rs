@@ -36,7 +36,8 @@ pub fn run(args: &StageArgs) -> anyhow::Result<Outcome> {
         GraphConfig::live()
     } else {
         GraphConfig::offline()
-    };
+    }
+    .with_stall_timeout(p.stall_timeout());
     let name = format!("{:?}", args.name).to_lowercase();
     let report = graph::run_one_stage(&transport, &cfg, stage, &stop)
         .with_context(|| format!("stage {name} of run {}", args.run_id))?;

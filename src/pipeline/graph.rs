@@ -20,10 +20,12 @@
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use super::monitor::{self, Deadlines, RunFlags, RunMonitor, Stall, Timer};
 use super::stages::{FlowStage, PoseStage, RigidityStage, StageError};
 use super::transport::{
     ChannelConfig, Mode, Publisher, Received, Subscriber, Transport, TransportError,
@@ -58,18 +60,52 @@ pub enum PipelineError {
     /// A stage thread panicked (a bug: reported, never silently ignored).
     #[error("the {0} stage panicked")]
     Panicked(&'static str),
+    /// A part of the graph was busy on one item past `--stall-timeout-s`.
+    #[error("{0}")]
+    Stalled(Stall),
+    /// A stage thread that did not end after the run was aborted (left behind; the
+    /// process exits without it).
+    #[error("the {0} stage did not end after the run was aborted")]
+    Stuck(&'static str),
 }
 
 impl PipelineError {
-    /// True for errors that only echo another stage's failure (its publisher vanished).
+    /// True for errors that only echo another stage's failure (its publisher vanished)
+    /// or the run's abort.
     fn is_echo(&self) -> bool {
         matches!(
             self,
             PipelineError::Transport(TransportError::PublisherLost { .. })
                 | PipelineError::Transport(TransportError::SubscriberDead { .. })
+                | PipelineError::Transport(TransportError::Aborted { .. })
         )
     }
+
+    /// Order of the errors of a run, the root cause first: a stall (it caused the
+    /// abort), a part's own error, then the echoes.
+    fn rank(&self) -> u8 {
+        match self {
+            PipelineError::Stalled(_) => 0,
+            e if e.is_echo() => 2,
+            _ => 1,
+        }
+    }
 }
+
+/// The root cause among a run's errors; `None` when there was none, or when the run was
+/// stopped by a signal and only echoes of the stop's abort came back.
+fn root_cause(mut errors: Vec<PipelineError>, stop: &AtomicBool) -> Option<PipelineError> {
+    errors.sort_by_key(PipelineError::rank);
+    let first = errors.into_iter().next()?;
+    (!(first.is_echo() && stop.load(Ordering::SeqCst))).then_some(first)
+}
+
+/// Names of the parts of an in-process run, as the watchdog reports them.
+const READER: &str = "log reader";
+const FLOW: &str = "flow stage";
+const RIGIDITY: &str = "rigidity stage";
+const POSE: &str = "pose stage";
+const WRITER: &str = "output writer";
 
 /// Channel settings of a run.
 #[derive(Clone, Copy, Debug)]
@@ -78,6 +114,8 @@ pub struct GraphConfig {
     pub mode: Mode,
     /// Samples each subscriber buffers.
     pub depth: usize,
+    /// Stall timeout and the graces of a stop (see [`monitor`]).
+    pub deadlines: Deadlines,
 }
 
 impl GraphConfig {
@@ -86,6 +124,7 @@ impl GraphConfig {
         Self {
             mode: Mode::Offline,
             depth: 4,
+            deadlines: Deadlines::default(),
         }
     }
 
@@ -95,6 +134,15 @@ impl GraphConfig {
         Self {
             mode: Mode::Live,
             depth: 6,
+            deadlines: Deadlines::default(),
+        }
+    }
+
+    /// These settings with a stall timeout of `timeout`.
+    pub fn with_stall_timeout(self, timeout: Duration) -> Self {
+        Self {
+            deadlines: Deadlines::with_stall_timeout(timeout),
+            ..self
         }
     }
 
@@ -144,6 +192,8 @@ impl RunReport {
 pub struct FrameOutlet {
     publisher: Box<dyn Publisher<RgbdFrame>>,
     next_seq: u64,
+    /// The reader's work clock (offline runs): busy between publishes.
+    timer: Option<Timer>,
 }
 
 impl FrameOutlet {
@@ -151,7 +201,15 @@ impl FrameOutlet {
     pub fn publish(&mut self, mut frame: RgbdFrame) -> Result<(), TransportError> {
         frame.seq = self.next_seq;
         self.next_seq += 1;
-        self.publisher.send(&frame)
+        // Waiting for room downstream is not the reader's work.
+        if let Some(t) = &self.timer {
+            t.end();
+        }
+        let sent = self.publisher.send(&frame);
+        if let Some(t) = &self.timer {
+            t.begin(self.next_seq, frame.stamp_ns);
+        }
+        sent
     }
 
     /// A frame the source could not decode: the next frame does not pair with the last.
@@ -169,6 +227,7 @@ impl FrameOutlet {
 fn pair_stage<M: super::wire::Wire>(
     frames: &mut dyn Subscriber<RgbdFrame>,
     out: &mut dyn Publisher<M>,
+    timer: Option<&Timer>,
     mut process: impl FnMut(&RgbdFrame, &RgbdFrame) -> Result<M, StageError>,
 ) -> Result<StageReport, PipelineError> {
     let mut report = StageReport::default();
@@ -179,7 +238,7 @@ fn pair_stage<M: super::wire::Wire>(
                 if let Some(f0) = prev.take() {
                     if f0.seq + 1 == frame.seq {
                         let started = Instant::now();
-                        let msg = process(&f0, &frame)?;
+                        let msg = timed(timer, &f0, || process(&f0, &frame))?;
                         report.busy_s += started.elapsed().as_secs_f64();
                         out.send(&msg)?;
                         report.pairs += 1;
@@ -196,13 +255,26 @@ fn pair_stage<M: super::wire::Wire>(
     Ok(report)
 }
 
-/// The flow stage's loop: frames in, [`FlowPairMsg`] out.
+/// Runs `work` on the pair of frame `f0` with `timer` (if any) running.
+fn timed<T>(timer: Option<&Timer>, f0: &RgbdFrame, work: impl FnOnce() -> T) -> T {
+    if let Some(t) = timer {
+        t.begin(f0.seq, f0.stamp_ns);
+    }
+    let out = work();
+    if let Some(t) = timer {
+        t.end();
+    }
+    out
+}
+
+/// The flow stage's loop: frames in, [`FlowPairMsg`] out (`timer`: its watchdog clock).
 pub fn run_flow_stage(
     stage: &mut FlowStage,
     frames: &mut dyn Subscriber<RgbdFrame>,
     out: &mut dyn Publisher<FlowPairMsg>,
+    timer: Option<&Timer>,
 ) -> Result<StageReport, PipelineError> {
-    pair_stage(frames, out, |a, b| stage.process(a, b))
+    pair_stage(frames, out, timer, |a, b| stage.process(a, b))
 }
 
 /// The rigidity stage's loop: frames in, [`RigidityMsg`] out.
@@ -210,8 +282,9 @@ pub fn run_rigidity_stage(
     stage: &mut RigidityStage,
     frames: &mut dyn Subscriber<RgbdFrame>,
     out: &mut dyn Publisher<RigidityMsg>,
+    timer: Option<&Timer>,
 ) -> Result<StageReport, PipelineError> {
-    pair_stage(frames, out, |a, b| stage.process(a, b))
+    pair_stage(frames, out, timer, |a, b| stage.process(a, b))
 }
 
 /// The next item of a subscriber, or `None` at the end of its stream.
@@ -241,6 +314,7 @@ pub fn run_pose_stage(
     flows: &mut dyn Subscriber<FlowPairMsg>,
     rigidities: &mut dyn Subscriber<RigidityMsg>,
     out: &mut dyn Publisher<PairMsg>,
+    timer: Option<&Timer>,
 ) -> Result<StageReport, PipelineError> {
     let mut report = StageReport::default();
     let mut held: VecDeque<RgbdFrame> = VecDeque::new();
@@ -291,7 +365,9 @@ pub fn run_pose_stage(
             continue;
         };
         let started = Instant::now();
-        let msg = stage.process(&held[i0], &held[i1], flow, &rigidity)?;
+        let msg = timed(timer, &held[i0], || {
+            stage.process(&held[i0], &held[i1], flow, &rigidity)
+        })?;
         report.busy_s += started.elapsed().as_secs_f64();
         out.send(&msg)?;
         report.pairs += 1;
@@ -302,12 +378,14 @@ pub fn run_pose_stage(
 }
 
 /// Starts the source on its own thread: it publishes through a [`FrameOutlet`] until the
-/// input ends or it should stop (signal, or `failed`), then ends the stream.
+/// input ends or it should stop (signal, or `failed`), then ends the stream. `timer`
+/// is the reader's watchdog clock (offline runs; a live source waits for its input).
 fn spawn_source<'scope, 'env, S>(
     scope: &'scope std::thread::Scope<'scope, 'env>,
     frames_out: Box<dyn Publisher<RgbdFrame>>,
     stop: &'env AtomicBool,
     failed: &'env AtomicBool,
+    timer: Option<Timer>,
     source: S,
 ) -> std::io::Result<std::thread::ScopedJoinHandle<'scope, Result<(), PipelineError>>>
 where
@@ -316,18 +394,26 @@ where
     std::thread::Builder::new()
         .name("rigidflow-source".into())
         .spawn_scoped(scope, move || {
+            if let Some(t) = &timer {
+                t.begin(0, 0);
+            }
             let mut outlet = FrameOutlet {
                 publisher: frames_out,
                 next_seq: 0,
+                timer,
             };
             let should_stop = || stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst);
-            match source(&mut outlet, &should_stop) {
+            let result = match source(&mut outlet, &should_stop) {
                 Ok(()) => outlet.publisher.finish().map_err(PipelineError::from),
-                Err(e) => {
-                    failed.store(true, Ordering::SeqCst);
-                    Err(e)
-                }
+                Err(e) => Err(e),
+            };
+            if let Some(t) = &outlet.timer {
+                t.end();
             }
+            if result.is_err() {
+                failed.store(true, Ordering::SeqCst);
+            }
+            result
         })
 }
 
@@ -335,6 +421,7 @@ where
 fn sink_loop<K>(
     pairs: &mut dyn Subscriber<PairMsg>,
     sink: &mut K,
+    timer: Option<&Timer>,
     idle: &mut dyn FnMut() -> Result<(), PipelineError>,
 ) -> (StageReport, Result<(), PipelineError>)
 where
@@ -344,7 +431,14 @@ where
     let result = (|| -> Result<(), PipelineError> {
         while let Some(pair) = next_or_idle(pairs, &mut *idle)? {
             let started = Instant::now();
-            sink(pair)?;
+            if let Some(t) = timer {
+                t.begin(pair.pair_index, pair.stamp_ns);
+            }
+            let written = sink(pair);
+            if let Some(t) = timer {
+                t.end();
+            }
+            written?;
             report.busy_s += started.elapsed().as_secs_f64();
             report.pairs += 1;
         }
@@ -354,7 +448,7 @@ where
     (report, result)
 }
 
-/// Waits for a stage thread; a panic becomes [`PipelineError::Panicked`].
+/// Waits for a scoped thread; a panic becomes [`PipelineError::Panicked`].
 fn join<T>(
     handle: std::io::Result<std::thread::ScopedJoinHandle<'_, Result<T, PipelineError>>>,
     name: &'static str,
@@ -365,6 +459,68 @@ fn join<T>(
             "starting the {name} thread: {e}"
         ))),
     }
+}
+
+/// A stage thread of an in-process run. Not scoped, so that a stage stuck in its work
+/// after the run was aborted can be left behind: the output is still closed with every
+/// finished pair and the process exits without it.
+type StageThread = std::io::Result<std::thread::JoinHandle<Result<StageReport, PipelineError>>>;
+
+/// Starts a stage thread that runs `work`; its failure sets `failed`.
+fn spawn_stage(
+    name: &str,
+    failed: &Arc<AtomicBool>,
+    work: impl FnOnce() -> Result<StageReport, PipelineError> + Send + 'static,
+) -> StageThread {
+    let failed = failed.clone();
+    std::thread::Builder::new()
+        .name(format!("rigidflow-{name}"))
+        .spawn(move || {
+            let r = work();
+            if r.is_err() {
+                failed.store(true, Ordering::SeqCst);
+            }
+            r
+        })
+}
+
+/// Waits for the stage threads: all of them, or, once the run was aborted, those that
+/// end within a short while (a stuck one is reported and left behind).
+fn join_stages(
+    threads: Vec<(&'static str, StageThread)>,
+    transport: &Transport,
+) -> Vec<(&'static str, Result<StageReport, PipelineError>)> {
+    const LEAVE_AFTER: Duration = Duration::from_millis(300);
+    let mut aborted_at: Option<Instant> = None;
+    loop {
+        let pending = threads
+            .iter()
+            .any(|(_, t)| t.as_ref().is_ok_and(|h| !h.is_finished()));
+        if !pending {
+            break;
+        }
+        if transport.is_aborted() {
+            let at = *aborted_at.get_or_insert_with(Instant::now);
+            if at.elapsed() >= LEAVE_AFTER {
+                break;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    threads
+        .into_iter()
+        .map(|(name, t)| {
+            let r = match t {
+                Ok(h) if h.is_finished() => h.join().unwrap_or(Err(PipelineError::Panicked(name))),
+                // Left behind; it ends with the process.
+                Ok(_) => Err(PipelineError::Stuck(name)),
+                Err(e) => Err(PipelineError::Edge(format!(
+                    "starting the {name} thread: {e}"
+                ))),
+            };
+            (name, r)
+        })
+        .collect()
 }
 
 /// The three processing stages of a run.
@@ -379,9 +535,17 @@ pub struct Stages {
 
 /// Runs the whole graph in this process: the stages on their own threads, `source` on
 /// another (it publishes frames through the [`FrameOutlet`] and returns when the input
-/// ends or its `should_stop` says so: `stop` was set or a stage failed), and `sink` on the calling thread, which gets every pair in
-/// order. Returns the per-stage report, or the root cause of a failure (a stage error
-/// rather than the "publisher lost" it caused downstream).
+/// ends or its `should_stop` says so: `stop` was set or a part failed), and `sink` on
+/// the calling thread, which gets every pair in order. A watcher thread enforces
+/// `cfg.deadlines` ([`monitor`]). Returns the per-stage report (also after a signal:
+/// the pairs finished before it), or the root cause of a failure (a stall, or a stage
+/// error rather than the "publisher lost" it caused downstream).
+///
+/// How every ending reaches every stage: a part that ends cleanly finishes its outputs
+/// (end of stream); one that fails or panics drops them, which its subscribers report
+/// as a lost publisher once they have drained what it sent; a stage that fails drops its
+/// inputs too, which unblocks the publishers waiting for room in them. Any wait that
+/// still lasts past the graces is ended by the transport's abort.
 pub fn run_graph<S, K>(
     transport: &Transport,
     cfg: &GraphConfig,
@@ -407,9 +571,9 @@ where
     let mut pose_flows = transport.subscriber::<FlowPairMsg>(FLOWS, &ch)?;
     let mut pose_rigs = transport.subscriber::<RigidityMsg>(RIGIDITIES, &ch)?;
     let mut pairs = transport.subscriber::<PairMsg>(PAIRS, &ch)?;
-    let flow_out = transport.publisher::<FlowPairMsg>(FLOWS, &ch)?;
-    let rig_out = transport.publisher::<RigidityMsg>(RIGIDITIES, &ch)?;
-    let pose_out = transport.publisher::<PairMsg>(PAIRS, &ch)?;
+    let mut flow_out = transport.publisher::<FlowPairMsg>(FLOWS, &ch)?;
+    let mut rig_out = transport.publisher::<RigidityMsg>(RIGIDITIES, &ch)?;
+    let mut pose_out = transport.publisher::<PairMsg>(PAIRS, &ch)?;
     let frames_out = transport.publisher::<RgbdFrame>(FRAMES, &ch)?;
     // Connect every subscriber to its publisher before anything is sent.
     flow_frames.connect()?;
@@ -418,47 +582,74 @@ where
     pose_flows.connect()?;
     pose_rigs.connect()?;
     pairs.connect()?;
-    let failed = AtomicBool::new(false);
+    let failed = Arc::new(AtomicBool::new(false));
+    let done = AtomicBool::new(false);
+    let watched = RunMonitor::new(&[READER, FLOW, RIGIDITY, POSE, WRITER]);
+    let clock = |part: &str| watched.clock(part);
 
+    // Each thread owns its stage and ports, so a stage that fails drops its publishers
+    // (the stages downstream see "publisher lost" instead of waiting for ever) and its
+    // subscribers (the publishers upstream stop waiting for it).
+    let mut stage_threads: Vec<(&'static str, StageThread)> = Vec::new();
+    let (mut stage, timer) = (flow, clock(FLOW));
+    stage_threads.push((
+        "flow",
+        spawn_stage("flow", &failed, move || {
+            run_flow_stage(
+                &mut stage,
+                flow_frames.as_mut(),
+                flow_out.as_mut(),
+                timer.as_ref(),
+            )
+        }),
+    ));
+    let (mut stage, timer) = (rigidity, clock(RIGIDITY));
+    stage_threads.push((
+        "rigidity",
+        spawn_stage("rigidity", &failed, move || {
+            run_rigidity_stage(
+                &mut stage,
+                rig_frames.as_mut(),
+                rig_out.as_mut(),
+                timer.as_ref(),
+            )
+        }),
+    ));
+    let (mut stage, timer) = (pose, clock(POSE));
+    stage_threads.push((
+        "pose",
+        spawn_stage("pose", &failed, move || {
+            run_pose_stage(
+                &mut stage,
+                pose_frames.as_mut(),
+                pose_flows.as_mut(),
+                pose_rigs.as_mut(),
+                pose_out.as_mut(),
+                timer.as_ref(),
+            )
+        }),
+    ));
+    let reader_timer = (cfg.mode == Mode::Offline).then(|| clock(READER)).flatten();
+    let writer_timer = clock(WRITER);
+
+    let flags = RunFlags {
+        stop,
+        failed: &failed,
+        done: &done,
+    };
     std::thread::scope(|scope| {
-        let failed = &failed;
-        let abort_on_error = move |r: Result<StageReport, PipelineError>| {
-            if r.is_err() {
-                failed.store(true, Ordering::SeqCst);
-            }
-            r
-        };
-        let flow_t = std::thread::Builder::new()
-            .name("rigidflow-flow".into())
-            .spawn_scoped(scope, move || {
-                // Owned here, so a stage that fails drops its publisher and the stages
-                // downstream see "publisher lost" instead of waiting for ever.
-                let (mut stage, mut input, mut out) = (flow, flow_frames, flow_out);
-                abort_on_error(run_flow_stage(&mut stage, input.as_mut(), out.as_mut()))
-            });
-        let rig_t = std::thread::Builder::new()
-            .name("rigidflow-rigidity".into())
-            .spawn_scoped(scope, move || {
-                let (mut stage, mut input, mut out) = (rigidity, rig_frames, rig_out);
-                abort_on_error(run_rigidity_stage(&mut stage, input.as_mut(), out.as_mut()))
-            });
-        let pose_t = std::thread::Builder::new()
-            .name("rigidflow-pose".into())
-            .spawn_scoped(scope, move || {
-                let mut stage = pose;
-                let (mut frames, mut flows, mut rigs, mut out) =
-                    (pose_frames, pose_flows, pose_rigs, pose_out);
-                abort_on_error(run_pose_stage(
-                    &mut stage,
-                    frames.as_mut(),
-                    flows.as_mut(),
-                    rigs.as_mut(),
-                    out.as_mut(),
-                ))
-            });
-        let source_t = spawn_source(scope, frames_out, stop, failed, source);
+        let failed: &AtomicBool = &failed;
+        let (watched, flags) = (&watched, &flags);
+        let watcher =
+            scope.spawn(move || monitor::watch(watched, transport, &cfg.deadlines, flags));
+        let source_t = spawn_source(scope, frames_out, stop, failed, reader_timer, source);
         // The sink on this thread.
-        let (sink_report, sink_result) = sink_loop(pairs.as_mut(), &mut sink, &mut || Ok(()));
+        let (sink_report, sink_result) = sink_loop(
+            pairs.as_mut(),
+            &mut sink,
+            writer_timer.as_ref(),
+            &mut || Ok(()),
+        );
         if sink_result.is_err() {
             failed.store(true, Ordering::SeqCst);
         }
@@ -466,35 +657,29 @@ where
         drop(pairs);
 
         let source_r = join(source_t, "source");
-        let flow_r = join(flow_t, "flow");
-        let rig_r = join(rig_t, "rigidity");
-        let pose_r = join(pose_t, "pose");
-        let mut errors: Vec<PipelineError> = Vec::new();
+        let stage_rs = join_stages(stage_threads, transport);
+        done.store(true, Ordering::SeqCst);
+        let _ = watcher.join();
+        let mut errors: Vec<PipelineError> = watched
+            .stall()
+            .map(PipelineError::Stalled)
+            .into_iter()
+            .collect();
         let mut report = RunReport {
             sink: sink_report,
             ..RunReport::default()
         };
-        if let Err(e) = source_r {
-            errors.push(e);
+        errors.extend(source_r.err());
+        for (name, r) in stage_rs {
+            match (name, r) {
+                ("flow", Ok(r)) => report.flow = r,
+                ("rigidity", Ok(r)) => report.rigidity = r,
+                (_, Ok(r)) => report.pose = r,
+                (_, Err(e)) => errors.push(e),
+            }
         }
-        match flow_r {
-            Ok(r) => report.flow = r,
-            Err(e) => errors.push(e),
-        }
-        match rig_r {
-            Ok(r) => report.rigidity = r,
-            Err(e) => errors.push(e),
-        }
-        match pose_r {
-            Ok(r) => report.pose = r,
-            Err(e) => errors.push(e),
-        }
-        if let Err(e) = sink_result {
-            errors.push(e);
-        }
-        // The root cause first: a stage's own error, not the echoes it caused.
-        errors.sort_by_key(|e| e.is_echo());
-        match errors.into_iter().next() {
+        errors.extend(sink_result.err());
+        match root_cause(errors, stop) {
             Some(e) => Err(e),
             None => Ok(report),
         }
@@ -540,7 +725,8 @@ fn connect_when_published<M: super::wire::Wire>(
 }
 
 /// Runs one stage against the services of a run whose other parts live in other
-/// processes (`rigidflow stage`). Start-up order, which makes sure no sample is sent
+/// processes (`rigidflow stage`), watched like an in-process stage (its stall or a
+/// signal's grace aborts it). Start-up order, which makes sure no sample is sent
 /// before every subscriber is connected: subscribe to the inputs, wait for their
 /// publishers and connect, then publish the output and wait for its subscriber.
 pub fn run_one_stage(
@@ -551,20 +737,28 @@ pub fn run_one_stage(
 ) -> Result<StageReport, PipelineError> {
     let ch = cfg.channel();
     let wait_out = |count: Result<(), TransportError>| count.map_err(PipelineError::from);
-    match stage {
+    let name = match stage {
+        OneStage::Flow(_) => FLOW,
+        OneStage::Rigidity(_) => RIGIDITY,
+        OneStage::Pose(_) => POSE,
+    };
+    let watched = RunMonitor::new(&[name]);
+    let timer = watched.clock(name);
+    let (failed, done) = (AtomicBool::new(false), AtomicBool::new(false));
+    let run = || match stage {
         OneStage::Flow(mut stage) => {
             let mut frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
             connect_when_published(frames.as_mut(), "frames", stop)?;
             let mut out = transport.publisher::<FlowPairMsg>(FLOWS, &ch)?;
             wait_out(out.wait_for_subscribers(1, STARTUP_TIMEOUT))?;
-            run_flow_stage(&mut stage, frames.as_mut(), out.as_mut())
+            run_flow_stage(&mut stage, frames.as_mut(), out.as_mut(), timer.as_ref())
         }
         OneStage::Rigidity(mut stage) => {
             let mut frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
             connect_when_published(frames.as_mut(), "frames", stop)?;
             let mut out = transport.publisher::<RigidityMsg>(RIGIDITIES, &ch)?;
             wait_out(out.wait_for_subscribers(1, STARTUP_TIMEOUT))?;
-            run_rigidity_stage(&mut stage, frames.as_mut(), out.as_mut())
+            run_rigidity_stage(&mut stage, frames.as_mut(), out.as_mut(), timer.as_ref())
         }
         OneStage::Pose(mut stage) => {
             let mut frames = transport.subscriber::<RgbdFrame>(FRAMES, &ch)?;
@@ -581,16 +775,39 @@ pub fn run_one_stage(
                 flows.as_mut(),
                 rigs.as_mut(),
                 out.as_mut(),
+                timer.as_ref(),
             )
         }
-    }
+    };
+    let flags = RunFlags {
+        stop,
+        failed: &failed,
+        done: &done,
+    };
+    std::thread::scope(|scope| {
+        let (watched, flags) = (&watched, &flags);
+        let watcher =
+            scope.spawn(move || monitor::watch(watched, transport, &cfg.deadlines, flags));
+        let result = run();
+        done.store(true, Ordering::SeqCst);
+        let _ = watcher.join();
+        match (watched.stall(), result) {
+            (Some(stall), _) => Err(PipelineError::Stalled(stall)),
+            // Stopped by a signal, and aborted after its grace: not a failure.
+            (None, Err(e)) if e.is_echo() && stop.load(Ordering::SeqCst) => {
+                Ok(StageReport::default())
+            }
+            (None, result) => result,
+        }
+    })
 }
 
 /// The source and the sink of a run whose stages are other processes: publishes the
 /// frames once every stage is connected (the pairs publisher exists only after the pose
 /// stage connected its inputs, which exist only after theirs), and gets the pairs in
 /// order. `alive` is polled while waiting (at start-up and between pairs), so a child
-/// that dies is reported within a poll interval.
+/// that dies is reported within a poll interval. The reader and the writer are watched
+/// as in [`run_graph`]; each stage process watches its own stage.
 pub fn run_edges<S, K>(
     transport: &Transport,
     cfg: &GraphConfig,
@@ -617,23 +834,38 @@ where
         std::thread::sleep(Duration::from_millis(5));
     }
     pairs.connect()?;
-    let failed = AtomicBool::new(false);
+    let (failed, done) = (AtomicBool::new(false), AtomicBool::new(false));
+    let watched = RunMonitor::new(&[READER, WRITER]);
+    let (reader_timer, writer_timer) = (watched.clock(READER), watched.clock(WRITER));
+    let flags = RunFlags {
+        stop,
+        failed: &failed,
+        done: &done,
+    };
     std::thread::scope(|scope| {
-        let source_t = spawn_source(scope, frames_out, stop, &failed, source);
+        let (watched, flags) = (&watched, &flags);
+        let watcher =
+            scope.spawn(move || monitor::watch(watched, transport, &cfg.deadlines, flags));
+        let source_t = spawn_source(scope, frames_out, stop, &failed, reader_timer, source);
         // A stage process that dies is noticed while the sink waits, not only when the
         // pairs stop (its peers may be blocked on it and never end their streams).
-        let (report, sink_result) = sink_loop(pairs.as_mut(), &mut sink, alive);
+        let (report, sink_result) =
+            sink_loop(pairs.as_mut(), &mut sink, writer_timer.as_ref(), alive);
         if sink_result.is_err() {
             failed.store(true, Ordering::SeqCst);
         }
         drop(pairs);
         let source_r = join(source_t, "source");
-        let mut errors: Vec<PipelineError> = [source_r.err(), sink_result.err()]
+        done.store(true, Ordering::SeqCst);
+        let _ = watcher.join();
+        let errors: Vec<PipelineError> = watched
+            .stall()
+            .map(PipelineError::Stalled)
             .into_iter()
-            .flatten()
+            .chain(source_r.err())
+            .chain(sink_result.err())
             .collect();
-        errors.sort_by_key(|e| e.is_echo());
-        match errors.into_iter().next() {
+        match root_cause(errors, stop) {
             Some(e) => Err(e),
             None => Ok(report),
         }

@@ -5,6 +5,7 @@
 //! tests and the benchmarks.
 
 pub mod graph;
+pub mod monitor;
 pub mod pair;
 pub mod stages;
 pub mod transport;

@@ -7,11 +7,13 @@
 //! Live: when a subscriber is full the publisher evicts its oldest sample and counts it.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
+use crossbeam_channel::{
+    Receiver, RecvTimeoutError, SendTimeoutError, Sender, TryRecvError, TrySendError,
+};
 
 use super::{ChannelConfig, GapCounter, Mode, Publisher, Received, Subscriber, TransportError};
 use crate::pipeline::wire::{self, SampleHeader, Wire, WireLimits};
@@ -70,12 +72,19 @@ impl Topic {
 #[derive(Clone, Debug, Default)]
 pub struct LocalHub {
     topics: Arc<Mutex<HashMap<String, Arc<Topic>>>>,
+    /// Set to abort every wait of this hub's ports ([`super::Transport::abort`]).
+    abort: Arc<AtomicBool>,
 }
 
 impl LocalHub {
     /// A hub with no topics.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The flag that aborts every wait of this hub's ports ([`super::Transport::abort`]).
+    pub fn abort_flag(&self) -> &AtomicBool {
+        &self.abort
     }
 
     fn topic<M: Wire>(
@@ -127,6 +136,7 @@ impl LocalHub {
             publish_count: 0,
             dropped: 0,
             finished: false,
+            abort: self.abort.clone(),
             _message: std::marker::PhantomData,
         })
     }
@@ -152,6 +162,7 @@ impl LocalHub {
             gaps: GapCounter::default(),
             saw_publisher: false,
             ended: false,
+            abort: self.abort.clone(),
             _message: std::marker::PhantomData,
         })
     }
@@ -167,11 +178,25 @@ pub struct LocalPublisher<M> {
     publish_count: u64,
     dropped: u64,
     finished: bool,
+    abort: Arc<AtomicBool>,
     _message: std::marker::PhantomData<fn(M)>,
 }
 
 impl<M> LocalPublisher<M> {
-    fn deliver(&mut self, mut header: SampleHeader, payload: Vec<u8>) {
+    fn aborted(&self) -> TransportError {
+        TransportError::Aborted {
+            topic: self.topic.name.clone(),
+        }
+    }
+
+    fn deliver(
+        &mut self,
+        mut header: SampleHeader,
+        payload: Vec<u8>,
+    ) -> Result<(), TransportError> {
+        if self.abort.load(Ordering::SeqCst) {
+            return Err(self.aborted());
+        }
         header.publish_count = self.publish_count;
         self.publish_count += 1;
         let sample = Arc::new(Sample { header, payload });
@@ -197,12 +222,25 @@ impl<M> LocalPublisher<M> {
                         }
                     }
                 }
-                // Offline: block while full; a subscriber that went away is skipped.
+                // Offline: block while full (looking at the abort flag); a subscriber
+                // that went away is skipped.
                 _ => {
-                    let _ = slot.tx.send(sample.clone());
+                    let mut pending = sample.clone();
+                    loop {
+                        match slot.tx.send_timeout(pending, LIVENESS_SLICE) {
+                            Ok(()) | Err(SendTimeoutError::Disconnected(_)) => break,
+                            Err(SendTimeoutError::Timeout(back)) => {
+                                if self.abort.load(Ordering::SeqCst) {
+                                    return Err(self.aborted());
+                                }
+                                pending = back;
+                            }
+                        }
+                    }
                 }
             }
         }
+        Ok(())
     }
 }
 
@@ -226,8 +264,7 @@ impl<M: Wire> Publisher<M> for LocalPublisher<M> {
                 topic: self.topic.name.clone(),
                 source,
             })?;
-        self.deliver(header, payload);
-        Ok(())
+        self.deliver(header, payload)
     }
 
     fn finish(&mut self) -> Result<(), TransportError> {
@@ -237,8 +274,7 @@ impl<M: Wire> Publisher<M> for LocalPublisher<M> {
             });
         }
         self.finished = true;
-        self.deliver(SampleHeader::end_of_stream(M::KIND), Vec::new());
-        Ok(())
+        self.deliver(SampleHeader::end_of_stream(M::KIND), Vec::new())
     }
 
     fn dropped(&self) -> u64 {
@@ -270,6 +306,7 @@ pub struct LocalSubscriber<M> {
     gaps: GapCounter,
     saw_publisher: bool,
     ended: bool,
+    abort: Arc<AtomicBool>,
     _message: std::marker::PhantomData<fn() -> M>,
 }
 
@@ -299,6 +336,11 @@ impl<M: Wire> Subscriber<M> for LocalSubscriber<M> {
         }
         let deadline = Instant::now() + timeout;
         loop {
+            if self.abort.load(Ordering::SeqCst) {
+                return Err(TransportError::Aborted {
+                    topic: self.topic.name.clone(),
+                });
+            }
             let slice = deadline
                 .saturating_duration_since(Instant::now())
                 .min(LIVENESS_SLICE);
@@ -334,6 +376,17 @@ impl<M: Wire> Subscriber<M> for LocalSubscriber<M> {
 
     fn dropped(&self) -> u64 {
         self.gaps.dropped
+    }
+
+    fn connect(&mut self) -> Result<(), TransportError> {
+        // A publisher present now is this subscriber's: its loss is reported however
+        // early it happens.
+        self.saw_publisher |= self.topic.publishers_alive.load(Ordering::SeqCst) > 0;
+        Ok(())
+    }
+
+    fn publisher_count(&self) -> usize {
+        self.topic.publishers_alive.load(Ordering::SeqCst)
     }
 }
 

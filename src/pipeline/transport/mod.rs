@@ -17,7 +17,12 @@
 //! - [`Publisher::finish`] sends an end-of-stream marker ([`Received::End`]). A publisher
 //!   that goes away without it (a stage that failed, a process that died) makes its
 //!   subscribers' `recv` fail with [`TransportError::PublisherLost`] once the queue is
-//!   drained, so a dead stage is reported, never waited for forever.
+//!   drained, so a dead stage is reported, never waited for forever. A subscriber knows
+//!   its publisher from [`Subscriber::connect`] on, so a publisher that went away before
+//!   the subscriber's first wait is reported too.
+//! - [`Transport::abort`] ends every wait of the hub's ports: a blocked `send` or `recv`
+//!   returns [`TransportError::Aborted`] within a poll interval (a run that must end
+//!   now: a signal's grace expired, a stalled stage, a failure that did not drain).
 
 pub mod local;
 pub mod shm;
@@ -154,6 +159,12 @@ pub enum TransportError {
         /// Dead nodes cleaned up.
         dead: usize,
     },
+    /// The hub was aborted ([`Transport::abort`]) while this port waited or sent.
+    #[error("topic {topic}: the run was aborted")]
+    Aborted {
+        /// Topic.
+        topic: String,
+    },
     /// Waiting for subscribers timed out.
     #[error("topic {topic}: {found} of {wanted} subscribers connected after {waited:?}")]
     NoSubscribers {
@@ -225,7 +236,9 @@ pub trait Subscriber<M: Wire>: Send {
     /// Connects to the topic's publishers now. iceoryx2 connects a subscriber lazily
     /// when it polls, and an offline publisher blocks only on connected subscribers, so a
     /// stage that reads a topic late (the pose stage's frames) must connect early or its
-    /// samples are lost while it is not looking.
+    /// samples are lost while it is not looking. A publisher present at `connect` is
+    /// remembered: if it goes away unfinished, even before the first `recv`, `recv`
+    /// reports [`TransportError::PublisherLost`].
     fn connect(&mut self) -> Result<(), TransportError> {
         Ok(())
     }
@@ -254,6 +267,26 @@ impl Transport {
     /// An iceoryx2 transport whose services are `rigidflow/<run_id>/<topic>/<name>`.
     pub fn iceoryx2(run_id: &str) -> Result<Self, TransportError> {
         shm::ShmHub::new(run_id).map(Transport::Iceoryx2)
+    }
+
+    /// Ends every wait of this hub's ports, now and later: each blocked or later `send`
+    /// and `recv` returns [`TransportError::Aborted`] within a poll interval. Ports of
+    /// other processes are not affected (they see this side's publishers go).
+    pub fn abort(&self) {
+        self.abort_flag()
+            .store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+
+    /// True once [`Transport::abort`] was called.
+    pub fn is_aborted(&self) -> bool {
+        self.abort_flag().load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    fn abort_flag(&self) -> &std::sync::atomic::AtomicBool {
+        match self {
+            Transport::Local(hub) => hub.abort_flag(),
+            Transport::Iceoryx2(hub) => hub.abort_flag(),
+        }
     }
 
     /// A publisher of `M` on `topic`.

@@ -116,6 +116,8 @@ struct HubInner {
     node: Mutex<Node<Ipc>>,
     run_id: String,
     stale_cleaned: usize,
+    /// Set by [`ShmHub::abort_flag`]'s owner: every port of this hub stops waiting.
+    abort: Arc<AtomicBool>,
     /// Finished publishers kept alive until their subscribers have gone (see
     /// [`ShmPublisher`]'s `Drop`).
     lingering: Mutex<Vec<Lingering>>,
@@ -195,6 +197,7 @@ impl ShmHub {
                 node: Mutex::new(node),
                 run_id: run_id.to_string(),
                 stale_cleaned,
+                abort: Arc::new(AtomicBool::new(false)),
                 lingering: Mutex::new(Vec::new()),
             }),
         })
@@ -203,6 +206,11 @@ impl ShmHub {
     /// The run id of this hub.
     pub fn run_id(&self) -> &str {
         &self.inner.run_id
+    }
+
+    /// The flag that aborts every wait of this hub's ports ([`super::Transport::abort`]).
+    pub fn abort_flag(&self) -> &AtomicBool {
+        &self.inner.abort
     }
 
     /// Dead nodes whose resources [`ShmHub::new`] removed.
@@ -301,6 +309,7 @@ impl ShmHub {
     ) -> Result<ShmPublisher<M>, TransportError> {
         let service = self.service::<M>(topic, cfg)?;
         let dead_seen = Arc::new(AtomicBool::new(false));
+        let aborted_seen = Arc::new(AtomicBool::new(false));
         let mut builder = service
             .publisher_builder()
             .initial_max_slice_len(INITIAL_SLICE_LEN.min(cfg.max_payload_bytes))
@@ -309,6 +318,8 @@ impl ShmHub {
         if cfg.mode == Mode::Offline {
             let watched = service.clone();
             let flag = dead_seen.clone();
+            let abort = self.inner.abort.clone();
+            let aborted = aborted_seen.clone();
             let last_check_ns = AtomicU64::new(0);
             builder = builder
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
@@ -317,6 +328,10 @@ impl ShmHub {
                     // iceoryx2 yields, and sleeps only after 10 000 of them, which on a
                     // 2-core machine takes CPU from the stage that would make room;
                     // after SPIN this sleeps instead, with a backoff.
+                    if abort.load(Ordering::SeqCst) {
+                        aborted.store(true, Ordering::SeqCst);
+                        return BackpressureAction::DiscardData;
+                    }
                     if info.elapsed_time >= SPIN {
                         std::thread::sleep(publisher_backoff(info.elapsed_time));
                     }
@@ -366,6 +381,7 @@ impl ShmHub {
             publish_count: 0,
             finished: false,
             dead_seen,
+            aborted_seen,
             _message: std::marker::PhantomData,
         })
     }
@@ -406,6 +422,7 @@ impl ShmHub {
             gaps: GapCounter::default(),
             saw_publisher: false,
             ended: false,
+            abort: self.inner.abort.clone(),
             _message: std::marker::PhantomData,
         })
     }
@@ -452,6 +469,8 @@ pub struct ShmPublisher<M> {
     publish_count: u64,
     finished: bool,
     dead_seen: Arc<AtomicBool>,
+    /// Set by the backpressure handler when it gave up a wait because of an abort.
+    aborted_seen: Arc<AtomicBool>,
     _message: std::marker::PhantomData<fn(M)>,
 }
 
@@ -473,6 +492,11 @@ impl<M: Wire> ShmPublisher<M> {
             &mut [core::mem::MaybeUninit<u8>],
         ) -> Result<(), wire::WireError>,
     ) -> Result<(), TransportError> {
+        if self.hub.abort.load(Ordering::SeqCst) {
+            return Err(TransportError::Aborted {
+                topic: self.topic.clone(),
+            });
+        }
         let port = self
             .port
             .as_ref()
@@ -497,6 +521,11 @@ impl<M: Wire> ShmPublisher<M> {
         // The sample is delivered; a missed wake-up only costs latency (a subscriber
         // also wakes every LIVENESS_PERIOD), so a failed notification is not an error.
         let _ = self.ready.notify();
+        if self.aborted_seen.swap(false, Ordering::SeqCst) {
+            return Err(TransportError::Aborted {
+                topic: self.topic.clone(),
+            });
+        }
         if self.dead_seen.swap(false, Ordering::SeqCst) {
             let dead = cleanup_service(&self.service);
             return Err(TransportError::SubscriberDead {
@@ -592,6 +621,8 @@ pub struct ShmSubscriber<M> {
     gaps: GapCounter,
     saw_publisher: bool,
     ended: bool,
+    /// The hub's abort flag.
+    abort: Arc<AtomicBool>,
     _message: std::marker::PhantomData<fn() -> M>,
 }
 
@@ -645,6 +676,11 @@ impl<M: Wire> ShmSubscriber<M> {
         let start = Instant::now();
         let mut next_check = LIVENESS_PERIOD.min(timeout);
         loop {
+            if self.abort.load(Ordering::SeqCst) {
+                return Err(TransportError::Aborted {
+                    topic: self.topic.clone(),
+                });
+            }
             if let Some(next) = self.try_receive()? {
                 return Ok(next);
             }
@@ -714,6 +750,9 @@ impl<M: Wire> Subscriber<M> for ShmSubscriber<M> {
     }
 
     fn connect(&mut self) -> Result<(), TransportError> {
+        // A publisher present now is this subscriber's: its loss is reported however
+        // early it happens.
+        self.saw_publisher |= self.publisher_count() > 0;
         // `has_samples` updates the subscriber's connections as a side effect.
         self.port
             .has_samples()
