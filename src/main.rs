@@ -9,6 +9,10 @@ use rigidflow::commands::{self, Outcome};
 
 fn main() -> ExitCode {
     rigidflow::allocator::keep_freed_memory();
+    // A file-size limit (`ulimit -f`) would kill the process with SIGXFSZ mid-write;
+    // caught, the write fails with EFBIG instead and is reported like a full disk.
+    // SAFETY: the handler does nothing, which is async-signal-safe.
+    let _ = unsafe { signal_hook::low_level::register(signal_hook::consts::SIGXFSZ, || {}) };
     let cli = Cli::parse();
     let pipeline = match &cli.command {
         Some(Command::Process(a)) => Some(&a.pipeline),

@@ -185,8 +185,24 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         }
         Err(e) => {
             // A stage died or failed mid-run: keep what was finished (a valid, indexed
-            // log of those pairs) and say that the rest is missing.
-            writer.finish()?;
+            // log of those pairs) and say that the rest is missing; unless the output
+            // itself is what failed (a full disk) and cannot be closed either.
+            if let Err(closing) = writer.finish() {
+                if let Some(rec) = recorder {
+                    rec.abandon();
+                }
+                // The closing error is usually the failure itself (the same full disk).
+                let closing = closing.to_string();
+                let also = if closing == e.to_string() {
+                    String::new()
+                } else {
+                    format!(" ({closing})")
+                };
+                return Err(anyhow::anyhow!(
+                    "{e}; the output could not be closed either{also}, so nothing was kept"
+                ))
+                .with_context(|| format!("processing {}", input.display()));
+            }
             if let Some(rec) = recorder {
                 rec.finish()?;
             }

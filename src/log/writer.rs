@@ -3,7 +3,8 @@
 //!
 //! Nothing host- or time-dependent goes into the file: the same calls give
 //! byte-identical output. Output goes to `NAME.partial` and is renamed to `NAME` only
-//! by [`LogWriter::finish`], so an interrupted run never leaves a file that looks whole.
+//! by [`LogWriter::finish`], so an interrupted run never leaves a file that looks whole
+//! (a device or a pipe such as `/dev/null` is written in place instead).
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -36,7 +37,9 @@ pub enum OutputCompression {
 /// Writes a ROS 2 MCAP log.
 pub struct LogWriter {
     path: PathBuf,
-    partial_path: PathBuf,
+    /// Where the log is written until it is finished (`None`: a device or pipe, written
+    /// in place).
+    partial_path: Option<PathBuf>,
     writer: Writer<BufWriter<DropBehind>>,
     channels: BTreeMap<String, u16>,
     sequences: BTreeMap<u16, u32>,
@@ -56,9 +59,17 @@ fn le_bytes(values: &[f32]) -> std::borrow::Cow<'_, [u8]> {
 }
 
 fn mcap_err(path: &Path, e: mcap::McapError) -> LogError {
+    // The mcap crate's message is generic ("I/O error from writing"); the cause (no
+    // space left, file too large) is in its source chain.
+    let mut detail = e.to_string();
+    let mut source = std::error::Error::source(&e);
+    while let Some(cause) = source {
+        detail.push_str(&format!(": {cause}"));
+        source = cause.source();
+    }
     LogError::Write {
         path: path.to_path_buf(),
-        detail: e.to_string(),
+        detail,
     }
 }
 
@@ -83,13 +94,32 @@ impl LogWriter {
         compression: OutputCompression,
         drop_behind: bool,
     ) -> Result<Self, LogError> {
-        let mut partial = path.as_os_str().to_owned();
-        partial.push(".partial");
-        let partial_path = PathBuf::from(partial);
-        let file = File::create(&partial_path).map_err(|cause| LogError::Io {
-            path: partial_path.clone(),
-            cause,
-        })?;
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |cause| LogError::Io { path, cause }
+        };
+        if path.is_dir() {
+            return Err(io(path)(std::io::Error::new(
+                std::io::ErrorKind::IsADirectory,
+                "the output is a directory; name a file",
+            )));
+        }
+        // A device or pipe (`/dev/null`, `/dev/full`) is written in place: renaming a
+        // `.partial` file over it would replace the device with a regular file.
+        let special = std::fs::metadata(path).is_ok_and(|m| !m.file_type().is_file());
+        let (file, partial_path) = if special {
+            let file = std::fs::OpenOptions::new()
+                .write(true)
+                .open(path)
+                .map_err(io(path))?;
+            (file, None)
+        } else {
+            let mut partial = path.as_os_str().to_owned();
+            partial.push(".partial");
+            let partial_path = PathBuf::from(partial);
+            (File::create(&partial_path).map_err(io(&partial_path))?, Some(partial_path))
+        };
+        let drop_behind = drop_behind && !special;
         let options = WriteOptions::new()
             .profile("ros2")
             .library(concat!("rigidflow ", env!("CARGO_PKG_VERSION")))
@@ -357,19 +387,33 @@ impl LogWriter {
         self.writer.flush().map_err(|e| mcap_err(&self.path, e))
     }
 
-    /// Finishes the summary and index, flushes, and moves the file to its final name.
-    pub fn finish(mut self) -> Result<PathBuf, LogError> {
+    /// Finishes the summary and index, flushes, and moves the file to its final name. If
+    /// that fails (a full disk), the partial file is removed: it could never be read.
+    pub fn finish(self) -> Result<PathBuf, LogError> {
+        let partial = self.partial_path.clone();
+        let finished = self.finish_in_place();
+        if let (Err(_), Some(partial)) = (&finished, partial) {
+            let _ = std::fs::remove_file(partial);
+        }
+        finished
+    }
+
+    fn finish_in_place(mut self) -> Result<PathBuf, LogError> {
         self.writer.finish().map_err(|e| mcap_err(&self.path, e))?;
         let buf = self.writer.into_inner();
         let file = buf.into_inner().map_err(|e| LogError::Io {
-            path: self.partial_path.clone(),
+            path: self.partial_path.clone().unwrap_or_else(|| self.path.clone()),
             cause: e.into_error(),
         })?;
+        let Some(partial_path) = &self.partial_path else {
+            // A device or pipe: written in place, nothing to sync or rename.
+            return Ok(self.path);
+        };
         file.get_ref().sync_all().map_err(|cause| LogError::Io {
-            path: self.partial_path.clone(),
+            path: partial_path.clone(),
             cause,
         })?;
-        std::fs::rename(&self.partial_path, &self.path).map_err(|cause| LogError::Io {
+        std::fs::rename(partial_path, &self.path).map_err(|cause| LogError::Io {
             path: self.path.clone(),
             cause,
         })?;
@@ -380,7 +424,9 @@ impl LogWriter {
     pub fn abandon(self) {
         let partial = self.partial_path.clone();
         drop(self);
-        let _ = std::fs::remove_file(partial);
+        if let Some(partial) = partial {
+            let _ = std::fs::remove_file(partial);
+        }
     }
 }
 
