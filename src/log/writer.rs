@@ -117,7 +117,10 @@ impl LogWriter {
             let mut partial = path.as_os_str().to_owned();
             partial.push(".partial");
             let partial_path = PathBuf::from(partial);
-            (File::create(&partial_path).map_err(io(&partial_path))?, Some(partial_path))
+            (
+                File::create(&partial_path).map_err(io(&partial_path))?,
+                Some(partial_path),
+            )
         };
         let drop_behind = drop_behind && !special;
         let options = WriteOptions::new()
@@ -402,7 +405,10 @@ impl LogWriter {
         self.writer.finish().map_err(|e| mcap_err(&self.path, e))?;
         let buf = self.writer.into_inner();
         let file = buf.into_inner().map_err(|e| LogError::Io {
-            path: self.partial_path.clone().unwrap_or_else(|| self.path.clone()),
+            path: self
+                .partial_path
+                .clone()
+                .unwrap_or_else(|| self.path.clone()),
             cause: e.into_error(),
         })?;
         let Some(partial_path) = &self.partial_path else {
