@@ -49,13 +49,13 @@ class Msg:
         self.log_time, self.obj, self.raw = log_time, obj, None
 
 
-def load(path):
-    """The input topics of a log, decoded, in log-time order."""
+def load(path, topics=INPUT_TOPICS):
+    """The messages of `topics` (None: every topic) of a log, decoded, in log-time order."""
     out = []
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         for schema, channel, message, obj in reader.iter_decoded_messages(log_time_order=True):
-            if channel.topic in INPUT_TOPICS:
+            if topics is None or channel.topic in topics:
                 out.append(Msg(channel.topic, schema.name, schema.data, message.log_time, obj))
     return out
 
@@ -306,6 +306,12 @@ JUDGED = {
 }
 
 PROCESS = ["process", "{case}", "-o", "{out}", "--rigidity", "none"]
+# Every `process` case also runs with each of these in place of `--rigidity none`
+# (tests/corpus.rs): no hang, no panic, no silent success on damage, only valid outputs.
+MODES = [["--flow", "gt", "--rigidity", "none"], ["--rigidity", "rtn"], ["--rigidity", "gt"],
+         ["--flow", "gt", "--rigidity", "gt"]]
+GT_FLOW, GT_FLOW_BACK, GT_RIGIDITY = "/gt/optical_flow", "/gt/optical_flow_backward", "/gt/rigidity"
+GT_BOTH = ["process", "{case}", "-o", "{out}", "--flow", "gt", "--rigidity", "gt"]
 INSPECT = ["inspect", "{case}"]
 
 
@@ -656,6 +662,24 @@ def main():
     case("single_frame", msgs, "SEE", ["SEE"], "SEE", "one frame: no pair to process")
     case("no_messages", [], "SEE", ["SEE"], None, "a valid MCAP with no messages")
 
+    # ---- ground truth read by --flow gt / --rigidity gt: missing, short, damaged
+    every = load(synth, None)
+    case("gt_valid", every, 0, [], pairs=3, args=GT_BOTH,
+         why="the synth log with its ground truth, read by --flow gt --rigidity gt")
+    last = t[-2]  # frame t of the last pair
+    case("gt_flow_short", [m for m in every if not (m.topic in (GT_FLOW, GT_FLOW_BACK) and m.log_time == last)],
+         3, ["{file}", GT_FLOW], pairs=2, args=GT_BOTH,
+         why="no ground-truth flow for the last pair: the pairs before it are kept")
+    case("gt_rigidity_short", [m for m in every if not (m.topic == GT_RIGIDITY and m.log_time >= last)],
+         3, ["{file}", GT_RIGIDITY], pairs=2, args=GT_BOTH,
+         why="no ground-truth rigidity from the last pair's first frame on: the pairs before it are kept")
+    case("gt_flow_backward_missing", [m for m in every if m.topic != GT_FLOW_BACK],
+         1, ["{file}", GT_FLOW_BACK], None, args=GT_BOTH,
+         why="the backward ground-truth flow is missing: refused before any pair")
+    case("gt_rigidity_missing", [m for m in every if m.topic != GT_RIGIDITY],
+         1, ["{file}", GT_RIGIDITY], None, args=GT_BOTH,
+         why="no ground-truth rigidity at all: refused before any pair")
+
     # ---- the real nav2 log (no images)
     nav = bytearray(nav2.read_bytes())
     nn = len(nav)
@@ -675,7 +699,7 @@ def main():
         for k, v in JUDGED.get(c["name"], {}).items():
             c[k] = [x.replace("{file}", c["file"]) for x in v] if k in ("stderr", "stdout") else v
         assert "SEE" not in json.dumps([c["exit"], c["stderr"], c["pairs"]]), f"{c['name']}: no expectation"
-    (out / "manifest.json").write_text(json.dumps({"cases": cases}, indent=1))
+    (out / "manifest.json").write_text(json.dumps({"cases": cases, "modes": MODES}, indent=1))
     print(f"wrote {len(cases)} cases to {out}")
 
 

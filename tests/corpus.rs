@@ -230,7 +230,81 @@ fn check(case: &Value, dir: &Path, work: &Path) -> (Vec<String>, String, bool) {
     )
 }
 
+/// The most pairs a case's expectation allows (`None`: no output, or unbounded).
+fn pairs_bound(case: &Value) -> Option<u64> {
+    match &case["pairs"] {
+        Value::Null => Some(0),
+        Value::Object(_) => None,
+        v => v.as_u64(),
+    }
+}
+
+/// Runs a `process` case with `mode` in place of its `--rigidity none` and checks what
+/// holds whatever the flow and rigidity source: no hang, panic or kill; exit 0, 1 or 3,
+/// and 0 only where the default run may succeed (damage is never silent); an error line
+/// naming the file; no OUT.partial, no output after exit 1, a valid output otherwise,
+/// with no more pairs than the default run may keep.
+fn check_mode(case: &Value, mode: &[String], dir: &Path, work: &Path) -> Vec<String> {
+    let name = case["name"].as_str().unwrap();
+    let file = case["file"].as_str().unwrap();
+    let case_path = dir.join(file);
+    let out = work.join(format!("{name}.mode.mcap"));
+    let _ = std::fs::remove_file(&out);
+    let mut args: Vec<String> = Vec::new();
+    let mut template = case["args"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| a.as_str().unwrap());
+    while let Some(a) = template.next() {
+        if a == "--rigidity" {
+            template.next();
+            continue;
+        }
+        args.push(
+            a.replace("{case}", case_path.to_str().unwrap())
+                .replace("{out}", out.to_str().unwrap()),
+        );
+    }
+    args.extend(mode.iter().cloned());
+    let run = run_with_timeout(&args, work, Duration::from_secs(60));
+    let mut wrong = Vec::new();
+    if run.hung {
+        return vec!["HANG (killed after 60 s)".into()];
+    }
+    if run.stderr.contains("panicked") {
+        wrong.push("PANIC".into());
+    }
+    let Some(code) = run.code else {
+        return vec!["killed by a signal".into()];
+    };
+    let default_may_succeed = exit_ok(&case["exit"], 0);
+    if ![0, 1, 3].contains(&code) || (code == 0 && !default_may_succeed) {
+        wrong.push(format!("exit {code} (default run: {})", case["exit"]));
+    }
+    if code != 0 && !run.stderr.contains(file) {
+        wrong.push(format!("exit {code} without naming {file}"));
+    }
+    if PathBuf::from(format!("{}.partial", out.display())).exists() {
+        wrong.push("OUT.partial left behind".into());
+    }
+    match (code, out.exists()) {
+        (1, true) => wrong.push("a failed run (exit 1) left an output file".into()),
+        (0 | 3, true) => match output_pairs(&out) {
+            Ok(n) if pairs_bound(case).is_some_and(|max| n > max) => wrong.push(format!(
+                "{n} pairs, more than the default's {}",
+                case["pairs"]
+            )),
+            Ok(_) => {}
+            Err(e) => wrong.push(format!("output unreadable: {e}")),
+        },
+        _ => {}
+    }
+    wrong
+}
+
 /// Every corpus case has its expected outcome; no panic, no hang, no half-written output.
+/// Every `process` case is run again under each flow/rigidity mode of the manifest.
 #[test]
 fn malformed_corpus_outcomes() {
     let started = Instant::now();
@@ -270,6 +344,20 @@ fn malformed_corpus_outcomes() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
     let cases = manifest["cases"].as_array().unwrap();
     assert!(cases.len() >= 50, "only {} cases", cases.len());
+    let modes: Vec<Vec<String>> = manifest["modes"]
+        .as_array()
+        .expect("the manifest's modes")
+        .iter()
+        .map(|m| {
+            m.as_array()
+                .unwrap()
+                .iter()
+                .map(|a| a.as_str().unwrap().to_string())
+                .collect()
+        })
+        .collect();
+    assert!(modes.len() >= 3, "{} modes", modes.len());
+    let mut mode_runs = 0;
 
     let work = tmp.path().join("work");
     std::fs::create_dir_all(&work).unwrap();
@@ -298,7 +386,19 @@ fn malformed_corpus_outcomes() {
         if !wrong.is_empty() {
             println!("{:<34} {:<14} -> {}", "", "", wrong.join("; "));
         }
+        let default_process = case["args"][0] == "process"
+            && case["args"].as_array().unwrap().iter().any(|a| a == "none");
+        for mode in modes.iter().filter(|_| default_process) {
+            mode_runs += 1;
+            let wrong = check_mode(case, mode, &dir, &work);
+            if !wrong.is_empty() {
+                let mode = mode.join(" ");
+                println!("{:<34} {:<14} -> [{mode}] {}", "", "FAIL", wrong.join("; "));
+                failures.push(format!("{name} [{mode}]: {}", wrong.join("; ")));
+            }
+        }
     }
+    println!("{mode_runs} runs of the process cases under the other flow/rigidity modes");
     println!(
         "{} cases, {} failures, {} known defects still present, {} flagged cases now pass {:?}; {:.1} s",
         cases.len(),

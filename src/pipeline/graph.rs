@@ -78,6 +78,7 @@ impl PipelineError {
             PipelineError::Transport(TransportError::PublisherLost { .. })
                 | PipelineError::Transport(TransportError::SubscriberDead { .. })
                 | PipelineError::Transport(TransportError::Aborted { .. })
+                | PipelineError::Transport(TransportError::PublisherFailed { .. })
         )
     }
 
@@ -232,7 +233,7 @@ fn pair_stage<M: super::wire::Wire>(
 ) -> Result<StageReport, PipelineError> {
     let mut report = StageReport::default();
     let mut prev: Option<RgbdFrame> = None;
-    loop {
+    let result = (|| loop {
         match frames.recv(POLL)? {
             Received::Item(frame) => {
                 if let Some(f0) = prev.take() {
@@ -246,13 +247,32 @@ fn pair_stage<M: super::wire::Wire>(
                 }
                 prev = Some(frame);
             }
-            Received::End => break,
+            Received::End => return Ok(()),
             Received::Timeout => continue,
         }
-    }
+    })();
+    closed(out, result)?;
     report.dropped = frames.dropped();
-    out.finish()?;
     Ok(report)
+}
+
+/// Closes a stage's output however the stage ended: the end-of-stream marker after its
+/// last message, or, when it failed, the marker that says so (the next stage finishes
+/// what came before it, then ends with [`TransportError::PublisherFailed`], an echo of
+/// this stage's own error). Dropping the publisher instead would lose, on iceoryx2, the
+/// messages it had sent that the next stage had not read yet: pairs that could still be
+/// finished.
+fn closed<M: super::wire::Wire>(
+    out: &mut dyn Publisher<M>,
+    result: Result<(), PipelineError>,
+) -> Result<(), PipelineError> {
+    match result {
+        Ok(()) => out.finish().map_err(PipelineError::from),
+        Err(e) => {
+            let _ = out.close_after_failure();
+            Err(e)
+        }
+    }
 }
 
 /// Runs `work` on the pair of frame `f0` with `timer` (if any) running.
@@ -320,60 +340,63 @@ pub fn run_pose_stage(
     let mut held: VecDeque<RgbdFrame> = VecDeque::new();
     let mut frames_done = false;
     let mut pending_rigidity: Option<RigidityMsg> = None;
-    frames.connect()?;
-    rigidities.connect()?;
-    // While it waits for a flow, keep the late-read inputs connected (a publisher in
-    // another process may appear at any time).
-    while let Some(flow) = next_or_idle(flows, || -> Result<(), TransportError> {
+    let result = (|| -> Result<(), PipelineError> {
         frames.connect()?;
-        rigidities.connect()
-    })? {
-        let seq = flow.seq;
-        // The rigidity of the same pair (earlier ones were lost with their flows).
-        let mut rigidity = pending_rigidity.take();
-        while rigidity.as_ref().is_none_or(|r| r.seq < seq) {
-            match next(rigidities)? {
-                Some(r) => rigidity = Some(r),
-                None => {
-                    rigidity = None;
-                    break;
+        rigidities.connect()?;
+        // While it waits for a flow, keep the late-read inputs connected (a publisher in
+        // another process may appear at any time).
+        while let Some(flow) = next_or_idle(flows, || -> Result<(), TransportError> {
+            frames.connect()?;
+            rigidities.connect()
+        })? {
+            let seq = flow.seq;
+            // The rigidity of the same pair (earlier ones were lost with their flows).
+            let mut rigidity = pending_rigidity.take();
+            while rigidity.as_ref().is_none_or(|r| r.seq < seq) {
+                match next(rigidities)? {
+                    Some(r) => rigidity = Some(r),
+                    None => {
+                        rigidity = None;
+                        break;
+                    }
                 }
             }
-        }
-        let rigidity = match rigidity {
-            Some(r) if r.seq == seq => r,
-            other => {
-                // Live mode lost this pair's rigidity: skip the pair, keep what came.
-                pending_rigidity = other;
+            let rigidity = match rigidity {
+                Some(r) if r.seq == seq => r,
+                other => {
+                    // Live mode lost this pair's rigidity: skip the pair, keep what came.
+                    pending_rigidity = other;
+                    report.skipped += 1;
+                    continue;
+                }
+            };
+            // Frames seq and seq + 1.
+            held.retain(|f| f.seq >= seq);
+            while !frames_done && held.back().is_none_or(|f| f.seq < seq + 1) {
+                match next(frames)? {
+                    Some(f) if f.seq >= seq => held.push_back(f),
+                    Some(_) => {}
+                    None => frames_done = true,
+                }
+            }
+            let f0 = held.iter().position(|f| f.seq == seq);
+            let f1 = held.iter().position(|f| f.seq == seq + 1);
+            let (Some(i0), Some(i1)) = (f0, f1) else {
                 report.skipped += 1;
                 continue;
-            }
-        };
-        // Frames seq and seq + 1.
-        held.retain(|f| f.seq >= seq);
-        while !frames_done && held.back().is_none_or(|f| f.seq < seq + 1) {
-            match next(frames)? {
-                Some(f) if f.seq >= seq => held.push_back(f),
-                Some(_) => {}
-                None => frames_done = true,
-            }
+            };
+            let started = Instant::now();
+            let msg = timed(timer, &held[i0], || {
+                stage.process(&held[i0], &held[i1], flow, &rigidity)
+            })?;
+            report.busy_s += started.elapsed().as_secs_f64();
+            out.send(&msg)?;
+            report.pairs += 1;
         }
-        let f0 = held.iter().position(|f| f.seq == seq);
-        let f1 = held.iter().position(|f| f.seq == seq + 1);
-        let (Some(i0), Some(i1)) = (f0, f1) else {
-            report.skipped += 1;
-            continue;
-        };
-        let started = Instant::now();
-        let msg = timed(timer, &held[i0], || {
-            stage.process(&held[i0], &held[i1], flow, &rigidity)
-        })?;
-        report.busy_s += started.elapsed().as_secs_f64();
-        out.send(&msg)?;
-        report.pairs += 1;
-    }
+        Ok(())
+    })();
+    closed(out, result)?;
     report.dropped = frames.dropped() + flows.dropped() + rigidities.dropped();
-    out.finish()?;
     Ok(report)
 }
 
@@ -403,10 +426,9 @@ where
                 timer,
             };
             let should_stop = || stop.load(Ordering::SeqCst) || failed.load(Ordering::SeqCst);
-            let result = match source(&mut outlet, &should_stop) {
-                Ok(()) => outlet.publisher.finish().map_err(PipelineError::from),
-                Err(e) => Err(e),
-            };
+            // The stream is closed however the source ended (see [`closed`]).
+            let result = source(&mut outlet, &should_stop);
+            let result = closed(outlet.publisher.as_mut(), result);
             if let Some(t) = &outlet.timer {
                 t.end();
             }

@@ -39,8 +39,11 @@ pub const DEFAULT_MAX_PAYLOAD_BYTES: usize = 1 << 30;
 
 /// [`SampleHeader::flags`] bit: the publisher finished; the sample carries no message.
 pub const FLAG_END_OF_STREAM: u32 = 1;
+/// [`SampleHeader::flags`] bit, with [`FLAG_END_OF_STREAM`]: the stream ended because
+/// its publisher failed (everything before the marker is valid).
+pub const FLAG_PUBLISHER_FAILED: u32 = 2;
 /// Every flag bit this version knows.
-const KNOWN_FLAGS: u32 = FLAG_END_OF_STREAM;
+const KNOWN_FLAGS: u32 = FLAG_END_OF_STREAM | FLAG_PUBLISHER_FAILED;
 
 /// [`PlaneDesc::elem`] of a plane that is absent (an `Option` that is `None`).
 pub const ELEM_ABSENT: u32 = 0;
@@ -136,9 +139,22 @@ impl SampleHeader {
         }
     }
 
+    /// The end-of-stream marker of a publisher that failed.
+    pub fn end_after_failure(kind: u16) -> Self {
+        Self {
+            flags: FLAG_END_OF_STREAM | FLAG_PUBLISHER_FAILED,
+            ..Self::new(kind)
+        }
+    }
+
     /// True when this sample marks the end of the stream.
     pub fn is_end_of_stream(&self) -> bool {
         self.flags & FLAG_END_OF_STREAM != 0
+    }
+
+    /// True when this sample marks the end of a stream whose publisher failed.
+    pub fn is_end_after_failure(&self) -> bool {
+        self.is_end_of_stream() && self.flags & FLAG_PUBLISHER_FAILED != 0
     }
 }
 

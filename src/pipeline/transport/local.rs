@@ -183,6 +183,16 @@ pub struct LocalPublisher<M> {
 }
 
 impl<M> LocalPublisher<M> {
+    fn end_stream(&mut self, marker: SampleHeader) -> Result<(), TransportError> {
+        if self.finished {
+            return Err(TransportError::Finished {
+                topic: self.topic.name.clone(),
+            });
+        }
+        self.finished = true;
+        self.deliver(marker, Vec::new())
+    }
+
     fn aborted(&self) -> TransportError {
         TransportError::Aborted {
             topic: self.topic.name.clone(),
@@ -268,13 +278,11 @@ impl<M: Wire> Publisher<M> for LocalPublisher<M> {
     }
 
     fn finish(&mut self) -> Result<(), TransportError> {
-        if self.finished {
-            return Err(TransportError::Finished {
-                topic: self.topic.name.clone(),
-            });
-        }
-        self.finished = true;
-        self.deliver(SampleHeader::end_of_stream(M::KIND), Vec::new())
+        self.end_stream(SampleHeader::end_of_stream(M::KIND))
+    }
+
+    fn close_after_failure(&mut self) -> Result<(), TransportError> {
+        self.end_stream(SampleHeader::end_after_failure(M::KIND))
     }
 
     fn dropped(&self) -> u64 {
@@ -318,6 +326,11 @@ impl<M: Wire> LocalSubscriber<M> {
         self.gaps.observe(0, sample.header.publish_count);
         if sample.header.is_end_of_stream() {
             self.ended = true;
+            if sample.header.is_end_after_failure() {
+                return Err(TransportError::PublisherFailed {
+                    topic: self.topic.name.clone(),
+                });
+            }
             return Ok(Received::End);
         }
         M::decode(&sample.header, &sample.payload, &self.limits)

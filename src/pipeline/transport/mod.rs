@@ -159,6 +159,13 @@ pub enum TransportError {
         /// Dead nodes cleaned up.
         dead: usize,
     },
+    /// The publisher closed the stream because it failed (its own error is reported by
+    /// its stage); everything it sent before was delivered.
+    #[error("topic {topic}: the publishing stage failed")]
+    PublisherFailed {
+        /// Topic.
+        topic: String,
+    },
     /// The hub was aborted ([`Transport::abort`]) while this port waited or sent.
     #[error("topic {topic}: the run was aborted")]
     Aborted {
@@ -193,6 +200,9 @@ pub trait Publisher<M: Wire>: Send {
     fn send(&mut self, msg: &M) -> Result<(), TransportError>;
     /// Sends the end-of-stream marker; later sends fail.
     fn finish(&mut self) -> Result<(), TransportError>;
+    /// Ends the stream because this publisher's stage failed: subscribers get what was
+    /// sent, then [`TransportError::PublisherFailed`]. Later sends fail.
+    fn close_after_failure(&mut self) -> Result<(), TransportError>;
     /// Samples this publisher discarded itself (local live mode evicting the oldest).
     /// iceoryx2 overwrites inside the subscriber's queue, so there the count is 0 and the
     /// authoritative figure is each subscriber's [`Subscriber::dropped`].

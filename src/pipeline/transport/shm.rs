@@ -556,16 +556,11 @@ impl<M: Wire> Publisher<M> for ShmPublisher<M> {
     }
 
     fn finish(&mut self) -> Result<(), TransportError> {
-        if self.finished {
-            return Err(TransportError::Finished {
-                topic: self.topic.clone(),
-            });
-        }
-        self.finished = true;
-        self.publish(0, |header, _empty| {
-            *header = SampleHeader::end_of_stream(M::KIND);
-            Ok(())
-        })
+        self.end_stream(SampleHeader::end_of_stream(M::KIND))
+    }
+
+    fn close_after_failure(&mut self) -> Result<(), TransportError> {
+        self.end_stream(SampleHeader::end_after_failure(M::KIND))
     }
 
     fn dropped(&self) -> u64 {
@@ -582,6 +577,20 @@ impl<M: Wire> Publisher<M> for ShmPublisher<M> {
 }
 
 impl<M: Wire> ShmPublisher<M> {
+    /// Sends the end marker `marker` (the port then lingers, so it is not lost).
+    fn end_stream(&mut self, marker: SampleHeader) -> Result<(), TransportError> {
+        if self.finished {
+            return Err(TransportError::Finished {
+                topic: self.topic.clone(),
+            });
+        }
+        self.finished = true;
+        self.publish(0, |header, _empty| {
+            *header = marker;
+            Ok(())
+        })
+    }
+
     /// Like [`Publisher::send`], and calls `probe` on the header after the payload has been
     /// written, just before the sample goes out: latency probes (the transport benchmark
     /// stamps the send time into `stamp_next_ns`) without touching the message.
@@ -661,6 +670,11 @@ impl<M: Wire> ShmSubscriber<M> {
             .observe(sample.origin().value(), header.publish_count);
         if header.is_end_of_stream() {
             self.ended = true;
+            if header.is_end_after_failure() {
+                return Err(TransportError::PublisherFailed {
+                    topic: self.topic.clone(),
+                });
+            }
             return Ok(Some(Next::End));
         }
         Ok(Some(Next::Sample(sample)))
