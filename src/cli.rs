@@ -50,6 +50,9 @@ pub enum Command {
     Import(ImportArgs),
     /// Estimate rigidity, camera motion, ego-motion flow, projected scene flow and 3D
     /// scene flow for every consecutive frame pair of an RGB-D log.
+    ///
+    /// SIGINT/SIGTERM stop reading and close the output with the pairs finished so far
+    /// within 2 s (exit 3); a second signal exits at once (exit 1, only OUT.partial left).
     Process(ProcessArgs),
     /// Run the stages live: a recorded log replayed at its own rate (--from IN.mcap
     /// --realtime) or frames published by another process (--listen); bounded latency,
