@@ -22,7 +22,7 @@ use crate::frame::RgbdFrame;
 use crate::log::rgbd::{scan_input, RgbdReader};
 use crate::log::{LogError, LogReader, LogWriter};
 use crate::pipeline::graph::{self, FrameOutlet, GraphConfig};
-use crate::pipeline::transport::{Received, Transport};
+use crate::pipeline::transport::{Received, Transport, TransportError};
 use crate::pipeline::wire::PairMsg;
 
 /// Topic on which `--listen` takes frames from another process.
@@ -91,6 +91,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     let in_flight: Mutex<HashMap<u64, Instant>> = Mutex::new(HashMap::new());
     let mut latencies_ms: Vec<f64> = Vec::new();
     let mut frames_in = 0u64;
+    let mut publishers_lost = 0u64;
     let started = Instant::now();
     let listen_transport = transport.clone();
     let mut admission = Admission::default();
@@ -140,7 +141,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                 }
             }
             _ => {
-                let mut input = listen_transport.subscriber::<RgbdFrame>(INPUT, &cfg.channel())?;
+                let subscribe = || listen_transport.subscriber::<RgbdFrame>(INPUT, &cfg.channel());
+                let mut input = subscribe()?;
                 eprintln!(
                     "rigidflow: listening on rigidflow/{}/{INPUT}/frame",
                     args.run_id
@@ -149,10 +151,23 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                     if should_stop() {
                         break;
                     }
-                    match input.recv(Duration::from_millis(50))? {
-                        Received::Item(frame) => publish(outlet, frame)?,
-                        Received::End => break,
-                        Received::Timeout => {}
+                    match input.recv(Duration::from_millis(50)) {
+                        Ok(Received::Item(frame)) => publish(outlet, frame)?,
+                        // The publisher finished its stream: the run is over.
+                        Ok(Received::End) => break,
+                        Ok(Received::Timeout) => {}
+                        // A publisher that died (a camera driver restarted): wait for
+                        // the next one. Its first frame does not pair with the last.
+                        Err(TransportError::PublisherLost { .. }) => {
+                            publishers_lost += 1;
+                            eprintln!(
+                                "rigidflow: the publisher of rigidflow/{}/{INPUT}/frame went away without finishing; waiting for a new one",
+                                args.run_id
+                            );
+                            outlet.skip();
+                            input = subscribe()?;
+                        }
+                        Err(e) => return Err(e.into()),
                     }
                 }
             }
@@ -216,7 +231,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     };
     let possible = frames_in.saturating_sub(1);
     println!(
-        "live: {} of {possible} pairs in {elapsed:.1} s ({:.1} pairs/s); {} pairs not formed while the pipeline was busy ({} frames dropped at the door), {} samples lost between stages, {} pairs skipped; latency p50 {:.1} ms, p99 {:.1} ms",
+        "live: {} of {possible} pairs in {elapsed:.1} s ({:.1} pairs/s); {} pairs not formed while the pipeline was busy ({} frames dropped at the door), {} samples lost between stages, {} pairs skipped; latency p50 {:.1} ms, p99 {:.1} ms; {publishers_lost} publishers lost",
         report.sink.pairs,
         report.sink.pairs as f64 / elapsed.max(1e-9),
         admission.pairs_not_formed,
