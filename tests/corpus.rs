@@ -52,27 +52,6 @@ fn run_with_timeout(args: &[String], log_dir: &Path, limit: Duration) -> Outcome
     }
 }
 
-/// Pairs in a rigidflow output log: the message count of /rigidflow/stats, as rigidflow's
-/// own reader reports it (0 when the topic is absent).
-fn output_pairs(out: &Path) -> Result<u64, String> {
-    let run = rigidflow(&["inspect", out.to_str().unwrap()]);
-    if run.code != 0 {
-        return Err(format!(
-            "inspect OUT exit {}: {}",
-            run.code,
-            run.stderr.trim()
-        ));
-    }
-    Ok(run
-        .stdout
-        .lines()
-        .find_map(|l| {
-            let mut f = l.split_whitespace();
-            (f.next() == Some("/rigidflow/stats")).then(|| f.nth(1)?.parse().ok())?
-        })
-        .unwrap_or(0))
-}
-
 /// Whether every number in the output's /rigidflow/camera_motion is finite, read with
 /// Foxglove's Python reader (its JSON writes NaN/Infinity literals; they become null here).
 fn camera_motion_finite(out: &Path, dir: &Path) -> Result<(), String> {

@@ -22,18 +22,6 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The iceoryx2 files in /dev/shm.
-fn shm_entries() -> BTreeSet<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with("iox2_"))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
 /// What one run did.
 struct Ended {
     code: Option<i32>,
@@ -81,23 +69,6 @@ fn run(args: &[&str], fsize_limit: Option<u64>) -> Ended {
         secs: started.elapsed().as_secs_f64(),
         stderr: reader.join().unwrap_or_default(),
     }
-}
-
-/// Pairs in an output log (its /rigidflow/stats messages), read by `inspect`; an error
-/// when the file is not a valid, indexed log.
-fn output_pairs(out: &Path) -> Result<u64, String> {
-    let run = rigidflow(&["inspect", out.to_str().unwrap()]);
-    if run.code != 0 || !run.stdout.contains("indexed") {
-        return Err(format!("inspect exit {}: {}", run.code, run.stderr.trim()));
-    }
-    Ok(run
-        .stdout
-        .lines()
-        .find_map(|l| {
-            let mut f = l.split_whitespace();
-            (f.next() == Some("/rigidflow/stats")).then(|| f.nth(1)?.parse().ok())?
-        })
-        .unwrap_or(0))
 }
 
 /// The top-level records of an MCAP file: (offset, opcode, content range).
@@ -251,9 +222,9 @@ fn check(case: &Case, work: &Path, tmpfs: Option<&Path>) -> (Vec<String>, String
                     wrong.push(format!("stderr lacks {s:?}"));
                 }
             }
-            // 2 s from the fault (which these small runs meet within a second of the
-            // start), plus start-up on a loaded 2-core machine.
-            if ended.secs > 5.0 {
+            // The whole run, start-up included, within the 2 s allowed from the fault
+            // (these faults all come within the first few frames).
+            if ended.secs > 2.0 {
                 wrong.push(format!("took {:.1} s", ended.secs));
             }
             if partial.exists() {

@@ -6,24 +6,11 @@
 
 mod common;
 use common::*;
-use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
-
-/// The iceoryx2 files in /dev/shm.
-fn shm_entries() -> BTreeSet<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.starts_with("iox2_"))
-                .collect()
-        })
-        .unwrap_or_default()
-}
 
 /// Starts `process --processes`, kills `stage` with SIGKILL once the output holds a few
 /// pairs; returns (exit code, stderr, seconds from the kill to the exit).

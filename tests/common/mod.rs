@@ -205,3 +205,33 @@ pub fn fractions(v: &serde_json::Value, key: &str) -> Vec<f64> {
         .map(|x| x.as_f64().unwrap())
         .collect()
 }
+
+/// Pairs in an output log (its /rigidflow/stats messages), read by `inspect`; an error
+/// when the file is not a valid log, indexed unless it holds no message.
+pub fn output_pairs(out: &Path) -> Result<u64, String> {
+    let run = rigidflow(&["inspect", out.to_str().unwrap()]);
+    let empty = run.stdout.lines().any(|l| l.trim() == "messages: 0");
+    if run.code != 0 || !(empty || run.stdout.contains("indexed")) {
+        return Err(format!("inspect exit {}: {}", run.code, run.stderr.trim()));
+    }
+    Ok(run
+        .stdout
+        .lines()
+        .find_map(|l| {
+            let mut f = l.split_whitespace();
+            (f.next() == Some("/rigidflow/stats")).then(|| f.nth(1)?.parse().ok())?
+        })
+        .unwrap_or(0))
+}
+
+/// The iceoryx2 files in /dev/shm.
+pub fn shm_entries() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with("iox2_"))
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -154,12 +154,13 @@ impl LocalHub {
         let evict = (cfg.mode == Mode::Live).then(|| rx.clone());
         topic.slots().push(Slot { id, tx, evict });
         topic.version.fetch_add(1, Ordering::SeqCst);
+        let gaps = GapCounter::joining(topic.publishers_alive.load(Ordering::SeqCst) > 0);
         Ok(LocalSubscriber {
             topic,
             id,
             rx,
             limits: cfg.limits(),
-            gaps: GapCounter::default(),
+            gaps,
             saw_publisher: false,
             ended: false,
             abort: self.abort.clone(),

@@ -332,14 +332,27 @@ struct GapCounter {
     /// `(publisher identity, next publish_count expected)`.
     next: Option<(u128, u64)>,
     dropped: u64,
+    /// The subscriber joined a stream already published: its first sample is where it
+    /// starts, not a gap.
+    joined_late: bool,
 }
 
 impl GapCounter {
+    /// A counter for a subscriber created while `publishing` (a publisher was there).
+    fn joining(publishing: bool) -> Self {
+        Self {
+            joined_late: publishing,
+            ..Self::default()
+        }
+    }
+
     /// Counts from 0 for every new publisher: subscribers exist before their publishers
-    /// start (the runner's order), so a first sample numbered n means n were missed.
+    /// start (the runner's order), so a first sample numbered n means n were missed;
+    /// except the first publisher of a subscriber that joined late (a viewer).
     fn observe(&mut self, publisher: u128, publish_count: u64) {
         let expected = match self.next {
             Some((id, expected)) if id == publisher => expected,
+            None if self.joined_late => publish_count,
             _ => 0,
         };
         self.dropped += publish_count.saturating_sub(expected);
@@ -596,5 +609,12 @@ pub(crate) mod tests {
         g.observe(2, 0);
         g.observe(2, 2);
         assert_eq!(g.dropped, 3);
+        // A subscriber that joined a running stream at sample 140 missed nothing before
+        // it; a restarted publisher after that counts from 0 again.
+        let mut late = GapCounter::joining(true);
+        late.observe(1, 140);
+        late.observe(1, 141);
+        late.observe(2, 1);
+        assert_eq!(late.dropped, 1);
     }
 }

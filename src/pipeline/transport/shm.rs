@@ -413,13 +413,14 @@ impl ShmHub {
                     e,
                 )
             })?;
+        let gaps = GapCounter::joining(service.dynamic_config().number_of_publishers() > 0);
         Ok(ShmSubscriber {
             port,
             ready,
             service,
             topic: self.service_name::<M>(topic),
             limits: cfg.limits(),
-            gaps: GapCounter::default(),
+            gaps,
             saw_publisher: false,
             ended: false,
             abort: self.inner.abort.clone(),
