@@ -175,6 +175,18 @@ fn soak(total: Duration, publisher_every: Duration, subscriber_every: Duration) 
         line.contains(&format!("{restarts} publishers lost")),
         "every restart is counted: {line}"
     );
+    // A restart does not hold the door: before the new stream was told apart, each one
+    // kept frames out for the 2 s an unanswered pair is waited for (~55 frames at 30 fps);
+    // a 160×120 pair takes a few ms, so a run without restarts drops none.
+    let door: u64 = line
+        .split(" frames dropped at the door")
+        .next()
+        .and_then(|l| l.rsplit('(').next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no door count in {line}"));
+    assert!(
+        door < 25 * (restarts as u64 + 1),
+        "{door} frames dropped at the door with {restarts} restarts"
+    );
     // Flat memory: the working set of a warm 160×120 run; a leak of one frame a pair
     // (57 kB) would add over 100 MB a minute.
     assert!(

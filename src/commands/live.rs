@@ -96,7 +96,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     let listen_transport = transport.clone();
     let mut admission = Admission::default();
     let source = |outlet: &mut FrameOutlet, should_stop: &dyn Fn() -> bool| {
-        let mut publish = |outlet: &mut FrameOutlet, frame: RgbdFrame| {
+        // `new_stream`: the frame is the first of a new publisher's stream.
+        let mut publish = |outlet: &mut FrameOutlet, frame: RgbdFrame, new_stream: bool| {
             let now = Instant::now();
             if let Ok(mut a) = available.lock() {
                 a.insert(frame.stamp_ns, now);
@@ -108,6 +109,9 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                 f.retain(|_, t: &mut Instant| now.duration_since(*t) < LOST_AFTER);
                 f.len() >= usize::from(args.pairs_in_flight)
             });
+            if new_stream {
+                admission.new_stream(outlet);
+            }
             admission.offer(outlet, frame, busy.unwrap_or(false), |stamp| {
                 if let Ok(mut f) = in_flight.lock() {
                     f.insert(stamp, now);
@@ -137,12 +141,13 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                             std::thread::sleep(wait);
                         }
                     }
-                    publish(outlet, frame)?;
+                    publish(outlet, frame, false)?;
                 }
             }
             _ => {
                 let subscribe = || listen_transport.subscriber::<RgbdFrame>(INPUT, &cfg.channel());
                 let mut input = subscribe()?;
+                let mut new_stream = false;
                 eprintln!(
                     "rigidflow: listening on rigidflow/{}/{INPUT}/frame",
                     args.run_id
@@ -152,7 +157,9 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                         break;
                     }
                     match input.recv(Duration::from_millis(50)) {
-                        Ok(Received::Item(frame)) => publish(outlet, frame)?,
+                        Ok(Received::Item(frame)) => {
+                            publish(outlet, frame, std::mem::take(&mut new_stream))?
+                        }
                         // The publisher finished its stream: the run is over.
                         Ok(Received::End) => break,
                         Ok(Received::Timeout) => {}
@@ -164,7 +171,12 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                                 "rigidflow: the publisher of rigidflow/{}/{INPUT}/frame went away without finishing; waiting for a new one",
                                 args.run_id
                             );
-                            outlet.skip();
+                            new_stream = true;
+                            // The old stream's pairs no longer hold the door (the new
+                            // one's stamps may even run below theirs).
+                            if let Ok(mut f) = in_flight.lock() {
+                                f.clear();
+                            }
                             input = subscribe()?;
                         }
                         Err(e) => return Err(e.into()),
@@ -268,6 +280,16 @@ struct Admission {
 }
 
 impl Admission {
+    /// The next frame starts a new stream (its publisher replaced one that died): it does
+    /// not pair with the last, and a frame of the old stream still waiting is dropped.
+    fn new_stream(&mut self, outlet: &mut FrameOutlet) {
+        if self.pending.take().is_some() {
+            self.dropped += 1;
+        }
+        self.chain_open = false;
+        outlet.skip();
+    }
+
     /// Offers the newest frame; `admitted(stamp_next_ns)` is called for a pair let in.
     fn offer(
         &mut self,
