@@ -239,6 +239,9 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Complete)
 }
 
+/// How long the stage processes of a failed run get to end by themselves.
+const CHILDREN_END_WITHIN: std::time::Duration = std::time::Duration::from_millis(700);
+
 /// The offline graph with each stage a `rigidflow stage` child process on iceoryx2
 /// shared memory; source and sink stay here. A child that exits early is reported, and
 /// the children are stopped when the run fails.
@@ -312,6 +315,19 @@ where
                 )
             })
     });
+    // On a failure the other children end by themselves once their peers are gone (a
+    // stage that closed its outputs waits a moment for its readers): give them that
+    // moment, so they remove their shared memory, then stop the rest.
+    if result.is_err() {
+        let deadline = Instant::now() + CHILDREN_END_WITHIN;
+        while Instant::now() < deadline
+            && children
+                .iter_mut()
+                .any(|(_, c)| matches!(c.try_wait(), Ok(None)))
+        {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+    }
     let mut failures = Vec::new();
     for (name, mut child) in children {
         if result.is_err() {
