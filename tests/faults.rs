@@ -568,3 +568,57 @@ fn a_run_waiting_forever_ends_on_a_signal() {
         println!("{args:?}: exit {code:?} {secs:.2} s after SIGTERM");
     }
 }
+
+/// The watchdog: with a stall timeout far below a pair's work, the stage busy at the
+/// watcher's look is named with its pair and the run ends within 2 s, exit 3 with a valid
+/// output (in-process layouts); a stage process reports it itself and the run ends.
+#[test]
+fn the_watchdog_names_a_stage_busy_past_the_stall_timeout() {
+    let _serial = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let log = tmp.path().join("in.mcap");
+    // 320×240: every stage's pair takes far longer than 5 ms.
+    synth_ok(&log, ("mid", "6", "12"), ("320", "240"), &[]);
+    for layout in [&[][..], &["--transport", "local"], &["--processes"]] {
+        let out = tmp.path().join("out.mcap");
+        let _ = std::fs::remove_file(&out);
+        let mut args = vec![
+            "process",
+            log.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--stall-timeout-s",
+            "0.005",
+        ];
+        args.extend_from_slice(layout);
+        let ended = run(&args, None);
+        println!(
+            "{layout:?}: exit {:?} in {:.2} s: {}",
+            ended.code,
+            ended.secs,
+            ended
+                .stderr
+                .lines()
+                .find(|l| l.contains("no progress"))
+                .unwrap_or("")
+        );
+        assert!(ended.secs <= 2.0, "{layout:?}: {:.2} s", ended.secs);
+        assert!(
+            ended.stderr.contains("stage made no progress for")
+                && ended.stderr.contains("on the pair of frame")
+                && ended.stderr.contains("--stall-timeout-s"),
+            "{layout:?}: {}",
+            ended.stderr
+        );
+        assert!(!ended.stderr.contains("panicked"), "{}", ended.stderr);
+        if layout.contains(&"--processes") {
+            // The parent reports the stage process that ended; it keeps an output only
+            // when a pair was finished.
+            assert!(matches!(ended.code, Some(1 | 3)), "{:?}", ended.code);
+        } else {
+            assert_eq!(ended.code, Some(3), "{layout:?}: {}", ended.stderr);
+            output_pairs(&out).unwrap();
+        }
+        assert!(!tmp.path().join("out.mcap.partial").exists());
+    }
+}

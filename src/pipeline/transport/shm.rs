@@ -380,6 +380,7 @@ impl ShmHub {
             cfg: *cfg,
             publish_count: 0,
             finished: false,
+            end_sent: false,
             dead_seen,
             aborted_seen,
             _message: std::marker::PhantomData,
@@ -469,6 +470,10 @@ pub struct ShmPublisher<M> {
     cfg: ChannelConfig,
     publish_count: u64,
     finished: bool,
+    /// The end marker went out: the port lingers at drop so it is not lost. A port whose
+    /// marker could not be sent (an aborted run) goes at once, so its subscribers see it
+    /// go instead of waiting for a marker that never comes.
+    end_sent: bool,
     dead_seen: Arc<AtomicBool>,
     /// Set by the backpressure handler when it gave up a wait because of an abort.
     aborted_seen: Arc<AtomicBool>,
@@ -586,10 +591,12 @@ impl<M: Wire> ShmPublisher<M> {
             });
         }
         self.finished = true;
-        self.publish(0, |header, _empty| {
+        let sent = self.publish(0, |header, _empty| {
             *header = marker;
             Ok(())
-        })
+        });
+        self.end_sent = sent.is_ok();
+        sent
     }
 
     /// Like [`Publisher::send`], and calls `probe` on the header after the payload has been
@@ -614,7 +621,7 @@ impl<M: Wire> ShmPublisher<M> {
 
 impl<M> Drop for ShmPublisher<M> {
     fn drop(&mut self) {
-        if let (true, Some(port)) = (self.finished, self.port.take()) {
+        if let (true, Some(port)) = (self.end_sent, self.port.take()) {
             self.hub.linger(port, self.service.clone());
         }
     }
