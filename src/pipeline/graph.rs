@@ -488,14 +488,14 @@ fn join<T>(
 /// finished pair and the process exits without it.
 type StageThread = std::io::Result<std::thread::JoinHandle<Result<StageReport, PipelineError>>>;
 
-/// Starts a stage thread that runs `work`; its failure sets `failed`.
+/// Starts the thread of stage `name` that runs `work`; its failure sets `failed`.
 fn spawn_stage(
-    name: &str,
+    name: &'static str,
     failed: &Arc<AtomicBool>,
     work: impl FnOnce() -> Result<StageReport, PipelineError> + Send + 'static,
-) -> StageThread {
+) -> (&'static str, StageThread) {
     let failed = failed.clone();
-    std::thread::Builder::new()
+    let thread = std::thread::Builder::new()
         .name(format!("rigidflow-{name}"))
         .spawn(move || {
             let r = work();
@@ -503,7 +503,8 @@ fn spawn_stage(
                 failed.store(true, Ordering::SeqCst);
             }
             r
-        })
+        });
+    (name, thread)
 }
 
 /// Waits for the stage threads: all of them, or, once the run was aborted, those that
@@ -564,10 +565,12 @@ pub struct Stages {
 /// error rather than the "publisher lost" it caused downstream).
 ///
 /// How every ending reaches every stage: a part that ends cleanly finishes its outputs
-/// (end of stream); one that fails or panics drops them, which its subscribers report
-/// as a lost publisher once they have drained what it sent; a stage that fails drops its
-/// inputs too, which unblocks the publishers waiting for room in them. Any wait that
-/// still lasts past the graces is ended by the transport's abort.
+/// (end of stream); one that fails closes them with the failure marker ([`closed`]), and
+/// its subscribers end with an echo of its error once they have finished what it sent;
+/// one that panics or dies drops them, which its subscribers report as a lost
+/// publisher. A stage that fails drops its inputs too, which unblocks the publishers
+/// waiting for room in them. Any wait that still lasts past the graces is ended by the
+/// transport's abort.
 pub fn run_graph<S, K>(
     transport: &Transport,
     cfg: &GraphConfig,
@@ -609,48 +612,39 @@ where
     let watched = RunMonitor::new(&[READER, FLOW, RIGIDITY, POSE, WRITER]);
     let clock = |part: &str| watched.clock(part);
 
-    // Each thread owns its stage and ports, so a stage that fails drops its publishers
-    // (the stages downstream see "publisher lost" instead of waiting for ever) and its
-    // subscribers (the publishers upstream stop waiting for it).
-    let mut stage_threads: Vec<(&'static str, StageThread)> = Vec::new();
+    // Each thread owns its stage and ports, so a stage that ends in any way releases
+    // its subscribers (the publishers upstream stop waiting for it), and one that
+    // panics drops its publishers (the stages downstream see "publisher lost").
     let (mut stage, timer) = (flow, clock(FLOW));
-    stage_threads.push((
-        "flow",
-        spawn_stage("flow", &failed, move || {
-            run_flow_stage(
-                &mut stage,
-                flow_frames.as_mut(),
-                flow_out.as_mut(),
-                timer.as_ref(),
-            )
-        }),
-    ));
+    let flow_thread = spawn_stage("flow", &failed, move || {
+        run_flow_stage(
+            &mut stage,
+            flow_frames.as_mut(),
+            flow_out.as_mut(),
+            timer.as_ref(),
+        )
+    });
     let (mut stage, timer) = (rigidity, clock(RIGIDITY));
-    stage_threads.push((
-        "rigidity",
-        spawn_stage("rigidity", &failed, move || {
-            run_rigidity_stage(
-                &mut stage,
-                rig_frames.as_mut(),
-                rig_out.as_mut(),
-                timer.as_ref(),
-            )
-        }),
-    ));
+    let rigidity_thread = spawn_stage("rigidity", &failed, move || {
+        run_rigidity_stage(
+            &mut stage,
+            rig_frames.as_mut(),
+            rig_out.as_mut(),
+            timer.as_ref(),
+        )
+    });
     let (mut stage, timer) = (pose, clock(POSE));
-    stage_threads.push((
-        "pose",
-        spawn_stage("pose", &failed, move || {
-            run_pose_stage(
-                &mut stage,
-                pose_frames.as_mut(),
-                pose_flows.as_mut(),
-                pose_rigs.as_mut(),
-                pose_out.as_mut(),
-                timer.as_ref(),
-            )
-        }),
-    ));
+    let pose_thread = spawn_stage("pose", &failed, move || {
+        run_pose_stage(
+            &mut stage,
+            pose_frames.as_mut(),
+            pose_flows.as_mut(),
+            pose_rigs.as_mut(),
+            pose_out.as_mut(),
+            timer.as_ref(),
+        )
+    });
+    let stage_threads = vec![flow_thread, rigidity_thread, pose_thread];
     let reader_timer = (cfg.mode == Mode::Offline).then(|| clock(READER)).flatten();
     let writer_timer = clock(WRITER);
 

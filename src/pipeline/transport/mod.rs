@@ -14,8 +14,10 @@
 //! - [`Mode::Offline`]: a publisher blocks while any subscriber's buffer is full, so
 //!   nothing is dropped. [`Mode::Live`]: the oldest queued sample is overwritten; each
 //!   subscriber counts the gaps it sees ([`Subscriber::dropped`]).
-//! - [`Publisher::finish`] sends an end-of-stream marker ([`Received::End`]). A publisher
-//!   that goes away without it (a stage that failed, a process that died) makes its
+//! - [`Publisher::finish`] sends an end-of-stream marker ([`Received::End`]);
+//!   [`Publisher::close_after_failure`] one that says the stage failed
+//!   ([`TransportError::PublisherFailed`] after the messages before it). A publisher
+//!   that goes away without either (a stage that panicked, a process that died) makes its
 //!   subscribers' `recv` fail with [`TransportError::PublisherLost`] once the queue is
 //!   drained, so a dead stage is reported, never waited for forever. A subscriber knows
 //!   its publisher from [`Subscriber::connect`] on, so a publisher that went away before
