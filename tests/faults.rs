@@ -15,6 +15,10 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+/// The ways of running the graph: iceoryx2 threads, in-process channels, one process
+/// per stage.
+const LAYOUTS: [&[&str]; 3] = [&[], &["--transport", "local"], &["--processes"]];
+
 /// One test at a time: each checks /dev/shm after its runs.
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -32,38 +36,26 @@ struct Ended {
 /// Runs rigidflow with `args`, killing it after 30 s (a hang), with a file-size limit of
 /// `fsize_limit` bytes when given (the process catches SIGXFSZ, so writes fail instead).
 fn run(args: &[&str], fsize_limit: Option<u64>) -> Ended {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_rigidflow"));
+    let bin = env!("CARGO_BIN_EXE_rigidflow");
+    let mut cmd = match fsize_limit {
+        None => Command::new(bin),
+        Some(bytes) => {
+            // `ulimit -f` counts 1024-byte blocks.
+            let sh = format!("ulimit -f {} && exec \"$0\" \"$@\"", bytes.div_ceil(1024));
+            let mut sh_cmd = Command::new("sh");
+            sh_cmd.arg("-c").arg(sh).arg(bin);
+            sh_cmd
+        }
+    };
     cmd.args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
-    if let Some(bytes) = fsize_limit {
-        // `ulimit -f` counts 1024-byte blocks.
-        let sh = format!("ulimit -f {} && exec \"$0\" \"$@\"", bytes.div_ceil(1024));
-        cmd = Command::new("sh");
-        cmd.arg("-c")
-            .arg(sh)
-            .arg(env!("CARGO_BIN_EXE_rigidflow"))
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-    }
     let started = Instant::now();
     let mut child = cmd.spawn().expect("start rigidflow");
     let stderr = child.stderr.take().expect("stderr");
     let reader = std::thread::spawn(move || std::io::read_to_string(stderr).unwrap_or_default());
-    let code = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status.code();
-        }
-        if started.elapsed() > Duration::from_secs(30) {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    let (code, _) = wait_at_most(&mut child, Duration::from_secs(30));
     Ended {
         code,
         secs: started.elapsed().as_secs_f64(),
@@ -310,11 +302,7 @@ fn every_fault_ends_the_run_cleanly_on_every_layout() {
     let tmpfs = tmp.path().join("small-disk");
     let mounted = mount_small_tmpfs(&tmpfs);
 
-    let layouts: [(&str, &[&str]); 3] = [
-        ("shm", &[]),
-        ("local", &["--transport", "local"]),
-        ("processes", &["--processes"]),
-    ];
+    let layouts = ["shm", "local", "processes"].into_iter().zip(LAYOUTS);
     let modes: [(&str, &[&str]); 5] = [
         ("dis+rtn", &[]),
         ("dis+none", &["--rigidity", "none"]),
@@ -441,31 +429,6 @@ fn every_fault_ends_the_run_cleanly_on_every_layout() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-/// Sends `signal` to `pid` (`kill -SIG`).
-fn signal(pid: u32, signal: &str) {
-    let ok = Command::new("kill")
-        .args([&format!("-{signal}"), &pid.to_string()])
-        .status()
-        .expect("kill");
-    assert!(ok.success());
-}
-
-/// Waits for `child` at most `limit`; its exit code and how long it took.
-fn wait_at_most(child: &mut std::process::Child, limit: Duration) -> (Option<i32>, f64) {
-    let started = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return (status.code(), started.elapsed().as_secs_f64());
-        }
-        if started.elapsed() > limit {
-            let _ = child.kill();
-            let _ = child.wait();
-            return (None, started.elapsed().as_secs_f64());
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
 /// SIGTERM mid-run ends `process` within 2 s on every layout, with a valid, indexed MCAP
 /// of the pairs finished before it (exit 3); a second signal right after the first ends
 /// it at once (exit 1) and leaves only OUT.partial, never a file that looks whole.
@@ -477,7 +440,7 @@ fn signals_end_a_run_within_two_seconds() {
     // 320×240: long enough to be mid-run when the signal comes.
     synth_ok(&log, ("mid", "4", "40"), ("320", "240"), &[]);
     let shm_before = shm_entries();
-    for layout in [&[][..], &["--transport", "local"], &["--processes"]] {
+    for layout in LAYOUTS {
         for twice in [false, true] {
             let out = tmp.path().join("out.mcap");
             let partial = tmp.path().join("out.mcap.partial");
@@ -579,7 +542,7 @@ fn the_watchdog_names_a_stage_busy_past_the_stall_timeout() {
     let log = tmp.path().join("in.mcap");
     // 320×240: every stage's pair takes far longer than 5 ms.
     synth_ok(&log, ("mid", "6", "12"), ("320", "240"), &[]);
-    for layout in [&[][..], &["--transport", "local"], &["--processes"]] {
+    for layout in LAYOUTS {
         let out = tmp.path().join("out.mcap");
         let _ = std::fs::remove_file(&out);
         let mut args = vec![

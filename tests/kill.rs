@@ -60,11 +60,7 @@ fn kill_stage_mid_run(log: &Path, out: &Path, stage: &str) -> (Option<i32>, Stri
         std::thread::sleep(Duration::from_millis(20));
     }
     let killed_at = Instant::now();
-    let kill = Command::new("kill")
-        .args(["-KILL", &pid.to_string()])
-        .status()
-        .expect("kill -KILL");
-    assert!(kill.success());
+    signal(pid, "KILL");
     let status = child.wait().expect("wait for rigidflow");
     let seconds = killed_at.elapsed().as_secs_f64();
     (status.code(), reader.join().unwrap(), seconds)

@@ -88,11 +88,7 @@ fn interrupt_mid_run(log: &Path, dir: &Path, signal: &str) {
         );
         std::thread::sleep(Duration::from_millis(10));
     }
-    let kill = Command::new("kill")
-        .args([&format!("-{signal}"), &child.id().to_string()])
-        .status()
-        .expect("kill");
-    assert!(kill.success());
+    common::signal(child.id(), signal);
     let started = Instant::now();
     let result = child.wait_with_output().expect("wait for rigidflow");
     let stderr = String::from_utf8_lossy(&result.stderr);

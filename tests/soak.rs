@@ -138,21 +138,9 @@ fn soak(total: Duration, publisher_every: Duration, subscriber_every: Duration) 
     );
     let rss_end = rss_kb(live.id());
     let signalled = Instant::now();
-    let ok = Command::new("kill")
-        .args(["-TERM", &live.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(ok.success());
-    let code = loop {
-        if let Some(status) = live.try_wait().unwrap() {
-            break status.code();
-        }
-        assert!(
-            signalled.elapsed() < Duration::from_secs(30),
-            "the live run did not end on SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    signal(live.id(), "TERM");
+    let (code, _) = wait_at_most(&mut live, Duration::from_secs(30));
+    assert!(code.is_some(), "the live run did not end on SIGTERM");
     let stop_s = signalled.elapsed().as_secs_f64();
     kill9(&mut publisher_child);
     kill9(&mut subscriber_child);

@@ -235,3 +235,32 @@ pub fn shm_entries() -> std::collections::BTreeSet<String> {
         })
         .unwrap_or_default()
 }
+
+/// Sends signal `name` (TERM, INT, KILL) to `pid` with `kill -NAME`.
+pub fn signal(pid: u32, name: &str) {
+    let ok = Command::new("kill")
+        .args([&format!("-{name}"), &pid.to_string()])
+        .status()
+        .expect("kill");
+    assert!(ok.success(), "kill -{name} {pid}");
+}
+
+/// Waits for `child` at most `limit`, killing it then; its exit code (`None`: killed
+/// or ended by a signal) and the seconds waited.
+pub fn wait_at_most(
+    child: &mut std::process::Child,
+    limit: std::time::Duration,
+) -> (Option<i32>, f64) {
+    let started = std::time::Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return (status.code(), started.elapsed().as_secs_f64());
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            let _ = child.wait();
+            return (None, started.elapsed().as_secs_f64());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
