@@ -117,6 +117,45 @@ impl LogReader {
         self.summary_error.as_deref()
     }
 
+    /// The key-value pairs of the metadata record `name`, from the summary's index
+    /// (`None` when the file has no such record or no readable summary).
+    pub fn metadata(
+        &self,
+        name: &str,
+    ) -> Result<Option<std::collections::BTreeMap<String, String>>, LogError> {
+        let Some(index) = self
+            .summary
+            .as_ref()
+            .and_then(|s| s.metadata_indexes.iter().find(|m| m.name == name))
+        else {
+            return Ok(None);
+        };
+        let damaged = |detail: String| LogError::Damaged {
+            path: self.path.clone(),
+            detail: format!("metadata record {name:?}: {detail}"),
+            messages_read: 0,
+        };
+        let length = usize::try_from(index.length)
+            .ok()
+            .filter(|&n| n <= self.max_record_bytes && index.offset + index.length <= self.file_len)
+            .ok_or_else(|| damaged(format!("{} bytes at offset {}", index.length, index.offset)))?;
+        let io_err = |cause| LogError::Io {
+            path: self.path.clone(),
+            cause,
+        };
+        let mut file = File::open(&self.path).map_err(io_err)?;
+        file.seek(std::io::SeekFrom::Start(index.offset))
+            .map_err(io_err)?;
+        let mut record = vec![0u8; length];
+        file.read_exact(&mut record).map_err(io_err)?;
+        let at_start = mcap::records::MetadataIndex {
+            offset: 0,
+            ..index.clone()
+        };
+        let m = mcap::read::metadata(&record, &at_start).map_err(|e| damaged(e.to_string()))?;
+        Ok(Some(m.metadata))
+    }
+
     /// How [`LogReader::messages`] will read the file.
     pub fn mode(&self) -> ReadMode {
         match &self.summary {

@@ -223,6 +223,53 @@ pub struct TfMessage<'a> {
     pub transforms: Vec<TransformStamped<'a>>,
 }
 
+/// `sensor_msgs/msg/PointField`: one field of a [`PointCloud2`] point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointField<'a> {
+    /// Field name (`x`, `y`, `z`, ...).
+    #[serde(borrow)]
+    pub name: std::borrow::Cow<'a, str>,
+    /// Byte offset in the point.
+    pub offset: u32,
+    /// Datatype: [`PointField::UINT8`], [`PointField::FLOAT32`], ...
+    pub datatype: u8,
+    /// Elements in the field.
+    pub count: u32,
+}
+
+impl PointField<'_> {
+    /// `datatype` of an unsigned byte.
+    pub const UINT8: u8 = 2;
+    /// `datatype` of a 32-bit float.
+    pub const FLOAT32: u8 = 7;
+}
+
+/// `sensor_msgs/msg/PointCloud2`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PointCloud2<'a> {
+    /// Stamp and the frame of the points.
+    #[serde(borrow)]
+    pub header: Header<'a>,
+    /// Rows (1 for an unordered cloud).
+    pub height: u32,
+    /// Points per row.
+    pub width: u32,
+    /// The layout of a point.
+    #[serde(borrow)]
+    pub fields: Vec<PointField<'a>>,
+    /// Byte order of `data`.
+    pub is_bigendian: bool,
+    /// Bytes per point.
+    pub point_step: u32,
+    /// Bytes per row.
+    pub row_step: u32,
+    /// The points.
+    #[serde(borrow, with = "serde_bytes")]
+    pub data: std::borrow::Cow<'a, [u8]>,
+    /// True when no point has a NaN coordinate.
+    pub is_dense: bool,
+}
+
 /// `rigidflow_msgs/msg/PairStats` (`schemas/ros2/rigidflow_msgs/msg/PairStats.msg`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairStats<'a> {

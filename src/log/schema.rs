@@ -28,6 +28,14 @@ const DEFINITIONS: &[(&str, &str)] = &[
         include_str!("../../schemas/ros2/sensor_msgs/msg/CameraInfo.msg"),
     ),
     (
+        "sensor_msgs/PointCloud2",
+        include_str!("../../schemas/ros2/sensor_msgs/msg/PointCloud2.msg"),
+    ),
+    (
+        "sensor_msgs/PointField",
+        include_str!("../../schemas/ros2/sensor_msgs/msg/PointField.msg"),
+    ),
+    (
         "sensor_msgs/RegionOfInterest",
         include_str!("../../schemas/ros2/sensor_msgs/msg/RegionOfInterest.msg"),
     ),
@@ -61,6 +69,8 @@ const DEFINITIONS: &[(&str, &str)] = &[
 pub const IMAGE: &str = "sensor_msgs/msg/Image";
 /// Schema name of `sensor_msgs/msg/CompressedImage`.
 pub const COMPRESSED_IMAGE: &str = "sensor_msgs/msg/CompressedImage";
+/// Schema name of `sensor_msgs/msg/PointCloud2`.
+pub const POINT_CLOUD2: &str = "sensor_msgs/msg/PointCloud2";
 /// Schema name of `sensor_msgs/msg/CameraInfo`.
 pub const CAMERA_INFO: &str = "sensor_msgs/msg/CameraInfo";
 /// Schema name of `tf2_msgs/msg/TFMessage`.

@@ -15,6 +15,22 @@ pub const CAMERA_MOTION: &str = "/rigidflow/camera_motion";
 /// Output: per pair, `rigidflow_msgs/msg/PairStats`.
 pub const STATS: &str = "/rigidflow/stats";
 
+/// Output: per pair, `tf2_msgs/msg/TFMessage`, world → frame t+1's camera (and world →
+/// frame t's at the first pair): the trajectory composed from the camera motions.
+pub const TF: &str = "/tf";
+/// Output: per pair, `sensor_msgs/msg/PointCloud2`, frame t's points (x, y, z, rigid,
+/// scene_flow_x/y/z), every Nth pixel.
+pub const POINTS: &str = "/rigidflow/points";
+/// Output: per pair, `CompressedImage` (JPEG), the mask over frame t's colour image.
+pub const RIGIDITY_IMAGE: &str = "/rigidflow/rigidity_overlay/compressed";
+/// Output: per pair, `CompressedImage` (JPEG), the optical flow on the colour wheel.
+pub const OPTICAL_FLOW_IMAGE: &str = "/rigidflow/optical_flow_color/compressed";
+/// Output: per pair, `CompressedImage` (JPEG), the ego-motion flow on the colour wheel.
+pub const EGO_FLOW_IMAGE: &str = "/rigidflow/ego_flow_color/compressed";
+/// Output: per pair, `CompressedImage` (JPEG), the projected scene flow on the colour
+/// wheel.
+pub const PROJECTED_SCENE_FLOW_IMAGE: &str = "/rigidflow/projected_scene_flow_color/compressed";
+
 /// Ground truth: per frame, `mono8`, 255 = static.
 pub const GT_RIGIDITY: &str = "/gt/rigidity";
 /// Ground truth: per pair (frame t's stamp), `32FC2`, forward flow of frame t.

@@ -382,6 +382,38 @@ impl LogWriter {
         self.write(topic, super::schema::TF_MESSAGE, stamp_ns, &msg)
     }
 
+    /// Writes a metadata record `name` with `entries` (indexed in the summary).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        entries: &BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
+        self.writer
+            .write_metadata(&mcap::records::Metadata {
+                name: name.to_string(),
+                metadata: entries.clone(),
+            })
+            .map_err(|e| mcap_err(&self.path, e))
+    }
+
+    /// Writes a `sensor_msgs/msg/CompressedImage` holding `data` in `format` (`jpeg`,
+    /// `png`).
+    pub fn write_compressed_image(
+        &mut self,
+        topic: &str,
+        stamp_ns: u64,
+        frame_id: &str,
+        format: &str,
+        data: &[u8],
+    ) -> Result<(), LogError> {
+        let msg = ros::CompressedImage {
+            header: header(stamp_ns, frame_id),
+            format: format.into(),
+            data: data.into(),
+        };
+        self.write(topic, super::schema::COMPRESSED_IMAGE, stamp_ns, &msg)
+    }
+
     /// Closes the chunk being written (if any), so the next message starts a new one.
     /// A writer keeps topics that readers take separately, such as a synth log's sensor
     /// streams and its much larger ground truth, in chunks of their own: a reader of one
