@@ -99,6 +99,22 @@ pub struct StreamArgs {
 }
 
 impl StreamArgs {
+    /// The stream selection as arguments (explicit topics and the pairing window).
+    pub fn to_cli_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        for (flag, v) in [
+            ("--color-topic", &self.color_topic),
+            ("--depth-topic", &self.depth_topic),
+            ("--camera-info-topic", &self.camera_info_topic),
+        ] {
+            if let Some(v) = v {
+                a.extend([flag.to_string(), v.clone()]);
+            }
+        }
+        a.extend(["--max-dt-ms".into(), self.max_dt_ms.to_string()]);
+        a
+    }
+
     /// The reader options these flags ask for.
     pub fn options(&self, intrinsics: Option<Intrinsics>) -> RgbdOptions {
         RgbdOptions {
@@ -129,6 +145,22 @@ pub struct IntrinsicsArgs {
 }
 
 impl IntrinsicsArgs {
+    /// The intrinsics override as arguments (none without one).
+    pub fn to_cli_args(&self) -> Vec<String> {
+        match self.get() {
+            Some(k) => [
+                ("--fx", k.fx),
+                ("--fy", k.fy),
+                ("--cx", k.cx),
+                ("--cy", k.cy),
+            ]
+            .into_iter()
+            .flat_map(|(f, v)| [f.to_string(), v.to_string()])
+            .collect(),
+            None => Vec::new(),
+        }
+    }
+
     /// The intrinsics, when given.
     pub fn get(&self) -> Option<Intrinsics> {
         Some(Intrinsics::new(self.fx?, self.fy?, self.cx?, self.cy?))
@@ -509,6 +541,25 @@ pub struct PipelineArgs {
     /// depend on it).
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
+    /// What to write per pair: names and groups, comma-separated; `-NAME` takes one out
+    /// (`default,scene_flow`, `all,-images`; README "Outputs" gives what each costs in MB
+    /// a pair). Default: `rigidity` (mono8 mask, exact),
+    /// `camera_motion` (TransformStamped C1), `stats` (PairStats), `tf` (the trajectory
+    /// world → camera on /tf), `points` (PointCloud2 of frame t: x, y, z, scene flow,
+    /// rigid; see --point-stride) and `rigidity_image` (JPEG of the mask over the colour
+    /// image). A flag away: `optical_flow_image`, `ego_flow_image`,
+    /// `projected_scene_flow_image` (JPEG, colour wheel; group `images` with
+    /// `rigidity_image`), and the raw fields of equations 3-5 for programs,
+    /// `optical_flow`, `ego_flow`, `projected_scene_flow` (32FC2) and `scene_flow`
+    /// (32FC3) (group `fields`: 20 bytes a pixel, uncompressible). `all`: everything.
+    #[arg(long, value_name = "LIST", default_value = "default", value_parser = crate::outputs::OutputSet::parse)]
+    pub outputs: crate::outputs::OutputSet,
+    /// The point cloud (`--outputs points`) takes one pixel in N×N: every Nth pixel of
+    /// every Nth row with valid depth, 25 bytes a point (float coordinates and scene
+    /// flow, a rigid byte). Default: at most about 20 000 points a frame (2 at 320×240, 4
+    /// at 640×480), about 0.5 MB a pair.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub point_stride: Option<u16>,
     /// Watchdog: a stage (or the log reader, or the output writer) busy on one pair for
     /// longer than this is reported by name and pair, and the run ends with exit 3,
     /// keeping the pairs finished before. Waiting for input is not counted.
@@ -546,6 +597,12 @@ pub struct ProcessArgs {
     /// in about a third of zstd's CPU time.
     #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
     pub compression: OutputCompression,
+    /// Do nothing when OUT already holds a complete run of this input with these
+    /// settings (its provenance record: same input hash, configuration, outputs, model,
+    /// version and commit); say so on stderr and exit 0. Costs one read of the input to
+    /// hash it.
+    #[arg(long)]
+    pub skip_existing: bool,
     /// Run the flow, rigidity and pose stages as separate `rigidflow stage` processes on
     /// iceoryx2 shared memory (the output is the same bytes).
     #[arg(long, conflicts_with = "transport")]
@@ -650,6 +707,11 @@ pub struct EvalArgs {
     /// All --gt logs must be of one kind.
     #[arg(long, value_name = "GT.mcap", required = true, num_args = 1..)]
     pub gt: Vec<PathBuf>,
+    /// Score an output even when its provenance record does not name the --gt log as
+    /// its input (by default such an output, or one without a record, is refused with
+    /// exit 2: a swapped order or a stale output).
+    #[arg(long)]
+    pub no_provenance_check: bool,
     /// Print the per-pair and grouped metrics as JSON instead of tables.
     #[arg(long)]
     pub json: bool,
@@ -876,7 +938,7 @@ fn parse_probability(s: &str) -> Result<f64, String> {
 }
 
 /// The command-line spelling of a value-enum value.
-fn value_name<T: clap::ValueEnum>(v: &T) -> String {
+pub fn value_name<T: clap::ValueEnum>(v: &T) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_string())
         .unwrap_or_default()
@@ -981,6 +1043,35 @@ impl PipelineArgs {
             a.extend(["--threads".into(), t.to_string()]);
         }
         a.extend(["--stall-timeout-s".into(), self.stall_timeout_s.to_string()]);
+        a.extend(["--outputs".into(), self.outputs.to_string()]);
+        if let Some(n) = self.point_stride {
+            a.extend(["--point-stride".into(), n.to_string()]);
+        }
         a
+    }
+
+    /// The settings that shape the output, as arguments (for its provenance record):
+    /// [`PipelineArgs::to_cli_args`] without the ones that change only how it runs
+    /// (threads, watchdog), the model by its file name (its hash is recorded beside).
+    pub fn output_config_args(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut args = self.to_cli_args().into_iter();
+        while let Some(flag) = args.next() {
+            match flag.as_str() {
+                "--threads" | "--stall-timeout-s" => {
+                    args.next();
+                }
+                "--model" => {
+                    let path = args.next().unwrap_or_default();
+                    let name = std::path::Path::new(&path)
+                        .file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or(path);
+                    out.extend([flag, name]);
+                }
+                _ => out.push(flag),
+            }
+        }
+        out
     }
 }

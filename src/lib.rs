@@ -13,6 +13,7 @@ pub mod fuzzing;
 pub mod import;
 pub mod log;
 pub mod motion;
+pub mod outputs;
 pub mod pipeline;
 pub mod refine;
 pub mod rtn;

@@ -53,7 +53,11 @@ fn main() -> ExitCode {
         Ok(Outcome::DataLoss) => ExitCode::from(3),
         Err(e) => {
             eprintln!("rigidflow: error: {e:#}");
-            ExitCode::from(1)
+            if e.chain().any(|c| c.is::<commands::Refused>()) {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
         }
     }
 }

@@ -5,6 +5,10 @@
 mod common;
 use common::*;
 
+/// The ground truths below are other logs than the output's input (trimmed poses, other
+/// kinds): scored anyway, as the provenance check allows.
+const NOT_ITS_INPUT: &str = "--no-provenance-check";
+
 /// TUM fr1/rpy refine-only (`--rigidity none`): every one of the 59 pairs is scored
 /// against the interpolated motion capture, the true motion is the sequence's (about
 /// 3 mm and 2° a pair: TUM's convention read right), the estimate is within 2 cm and 2°
@@ -12,6 +16,7 @@ use common::*;
 /// pool their pairs; poses that stop early skip the later pairs (counted) and poses
 /// before every image are refused; a pose-only and a synth ground truth together, or a
 /// ground truth without poses, are refused naming the file.
+
 #[test]
 fn tum_rpy_camera_motion_is_scored_against_the_motion_capture() {
     let dir = tempfile::tempdir().unwrap();
@@ -129,7 +134,14 @@ fn tum_rpy_camera_motion_is_scored_against_the_motion_capture() {
         log
     };
     let short = trimmed("short", 1_305_031_230.5);
-    let run = rigidflow(&["eval", o, "--gt", short.to_str().unwrap(), "--json"]);
+    let run = rigidflow(&[
+        "eval",
+        o,
+        "--gt",
+        short.to_str().unwrap(),
+        "--json",
+        NOT_ITS_INPUT,
+    ]);
     assert_eq!(run.code, 0, "{}", run.stderr);
     let cut: serde_json::Value = serde_json::from_str(&run.stdout).unwrap();
     let (scored, skipped) = (
@@ -147,7 +159,7 @@ fn tum_rpy_camera_motion_is_scored_against_the_motion_capture() {
             .contains("outside the poses' span"),
         "{cut}"
     );
-    let run = rigidflow(&["eval", o, "--gt", short.to_str().unwrap()]);
+    let run = rigidflow(&["eval", o, "--gt", short.to_str().unwrap(), NOT_ITS_INPUT]);
     assert!(
         run.stderr
             .contains(&format!("{skipped} pairs of {o} skipped")),
@@ -155,7 +167,7 @@ fn tum_rpy_camera_motion_is_scored_against_the_motion_capture() {
         run.stderr
     );
     let early = trimmed("early", 1_305_031_229.48);
-    let run = rigidflow(&["eval", o, "--gt", early.to_str().unwrap()]);
+    let run = rigidflow(&["eval", o, "--gt", early.to_str().unwrap(), NOT_ITS_INPUT]);
     assert_eq!(run.code, 1, "{}", run.stderr);
     assert!(
         run.stderr.contains("none of the 59 pairs"),
@@ -166,7 +178,15 @@ fn tum_rpy_camera_motion_is_scored_against_the_motion_capture() {
     // A synth ground truth after a pose-only one is refused, naming both.
     let synth = dir.path().join("synth.mcap");
     synth_ok(&synth, ("low", "3", "3"), ("160", "120"), &[]);
-    let run = rigidflow(&["eval", o, o, "--gt", g, synth.to_str().unwrap()]);
+    let run = rigidflow(&[
+        "eval",
+        o,
+        o,
+        "--gt",
+        g,
+        synth.to_str().unwrap(),
+        NOT_ITS_INPUT,
+    ]);
     assert_eq!(run.code, 1, "{}", run.stderr);
     assert!(
         run.stderr.contains("separate runs") && run.stderr.contains("synth.mcap"),
@@ -178,7 +198,13 @@ fn tum_rpy_camera_motion_is_scored_against_the_motion_capture() {
     // groundtruth.txt) is an error naming the file.
     let static_gt = dir.path().join("static-no-poses.mcap");
     import_ok("tum", "tum-fr1-static", &static_gt, &[]);
-    let run = rigidflow(&["eval", o, "--gt", static_gt.to_str().unwrap()]);
+    let run = rigidflow(&[
+        "eval",
+        o,
+        "--gt",
+        static_gt.to_str().unwrap(),
+        NOT_ITS_INPUT,
+    ]);
     assert_eq!(run.code, 1, "{}", run.stderr);
     assert!(
         run.stderr

@@ -21,6 +21,8 @@ fn kill_stage_mid_run(log: &Path, out: &Path, stage: &str) -> (Option<i32>, Stri
             log.to_str().unwrap(),
             "-o",
             out.to_str().unwrap(),
+            "--outputs",
+            "all",
         ])
         .arg("--processes")
         .stdout(Stdio::null())

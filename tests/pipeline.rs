@@ -71,6 +71,8 @@ fn interrupt_mid_run(log: &Path, dir: &Path, signal: &str) {
             log.to_str().unwrap(),
             "-o",
             out.to_str().unwrap(),
+            "--outputs",
+            "all",
         ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

@@ -26,7 +26,12 @@ fn oracle_mode_recovers_the_camera_motion() {
         let gt = dir.path().join(format!("{preset}.mcap"));
         let out = dir.path().join(format!("{preset}-out.mcap"));
         synth(&gt, preset, "21");
-        process_ok(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
+        // The raw optical flow too, for the flow EPE.
+        process_ok(
+            &gt,
+            &out,
+            &["--flow", "gt", "--rigidity", "gt", "--outputs", "all"],
+        );
         let r = eval(&out, &gt);
         single.push(all(&r).clone());
         files.push((
@@ -158,15 +163,16 @@ fn dense_alignment_improves_the_flow_pose_and_is_off_with_oracle_flow() {
     assert!(run.stderr.contains("dense alignment kept 0,"));
 }
 
-/// The output holds every /rigidflow/* topic of DESIGN.md, one message per pair, stamped
-/// with frame t's stamp, decodable by Foxglove's Python reader (PairStats included).
+/// With `--outputs all` the output holds every /rigidflow/* topic of DESIGN.md, one
+/// message per pair, stamped with frame t's stamp, decodable by Foxglove's Python reader
+/// (PairStats included).
 #[test]
 fn output_topics_are_read_by_the_python_reader() {
     let dir = tempfile::tempdir().unwrap();
     let gt = dir.path().join("m.mcap");
     let out = dir.path().join("out.mcap");
     synth(&gt, "mid", "2");
-    process_ok(&gt, &out, &[]);
+    process_ok(&gt, &out, &["--outputs", "all"]);
     let py = dir.path().join("py");
     let summary = read_with_python(&out, &py);
     let expected = [
@@ -291,7 +297,11 @@ fn oracle_ego_motion_flow_equals_the_true_flow_on_static_pixels() {
     let dir = tempfile::tempdir().unwrap();
     let (gt, out) = (dir.path().join("m.mcap"), dir.path().join("o.mcap"));
     synth(&gt, "mid", "31");
-    process_ok(&gt, &out, &["--flow", "gt", "--rigidity", "gt"]);
+    process_ok(
+        &gt,
+        &out,
+        &["--flow", "gt", "--rigidity", "gt", "--outputs", "all"],
+    );
     let gt_reader = LogReader::open(&gt).unwrap();
     let stamps: Vec<u64> = {
         let s = scan(&gt_reader, |_| {}).unwrap();

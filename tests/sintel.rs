@@ -165,7 +165,7 @@ fn sintel_camera_motion_explains_the_far_background_and_the_reference_pose_does_
     ];
     import_ok("sintel", "sintel-market_5", &log, &k);
     let out = dir.path().join("out.mcap");
-    process_ok(&log, &out, &[]);
+    process_ok(&log, &out, &["--outputs", "all"]);
     let py = dir.path().join("py");
     let summary = read_with_python(&out, &py);
     let ego_msg = &py_messages(&summary, "/rigidflow/ego_flow")[0];

@@ -208,7 +208,11 @@ fn view_writes_every_entity_for_every_pair() {
     let output = dir.path().join("out.mcap");
     let rrd = dir.path().join("r.rrd");
     synth(&input, "64", "48");
-    process_ok(&input, &output, &["--flow", "gt", "--rigidity", "gt"]);
+    process_ok(
+        &input,
+        &output,
+        &["--flow", "gt", "--rigidity", "gt", "--outputs", "all"],
+    );
     let run = ok(&[
         "view",
         output.to_str().unwrap(),
@@ -391,7 +395,11 @@ fn view_defaults_to_an_rrd_beside_the_log_and_honours_scale_and_jpeg() {
     let input = dir.path().join("x.mcap");
     let output = dir.path().join("out.mcap");
     synth(&input, "64", "48");
-    process_ok(&input, &output, &["--flow", "gt", "--rigidity", "gt"]);
+    process_ok(
+        &input,
+        &output,
+        &["--flow", "gt", "--rigidity", "gt", "--outputs", "all"],
+    );
     ok(&[
         "view",
         output.to_str().unwrap(),
@@ -447,7 +455,11 @@ fn view_names_what_is_wrong() {
     let output = dir.path().join("out.mcap");
     synth(&input, "64", "48");
     synth(&small, "32", "24");
-    process_ok(&input, &output, &["--flow", "gt", "--rigidity", "gt"]);
+    process_ok(
+        &input,
+        &output,
+        &["--flow", "gt", "--rigidity", "gt", "--outputs", "all"],
+    );
 
     let rrd = dir.path().join("a.rrd");
     let run = rigidflow(&[

@@ -213,6 +213,11 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Report> {
     let window_ns = (args.rpe_window_s * 1e9).round() as u64;
     let (mut synth, mut posed) = (Vec::new(), Vec::new());
     let mut first: Option<(GtKind, &std::path::Path)> = None;
+    if !args.no_provenance_check {
+        for (output, gt) in args.outputs.iter().zip(&args.gt) {
+            check_provenance(output, gt)?;
+        }
+    }
     let files = args.outputs.iter().zip(&args.gt);
     for (log, (output, gt)) in files.enumerate() {
         let scored = evaluate_log(log, output, gt, &args.stream, window_ns, first)
@@ -233,6 +238,44 @@ pub fn evaluate(args: &EvalArgs) -> anyhow::Result<Report> {
     } else {
         Report::Poses(poses::report(posed, args.rpe_window_s))
     })
+}
+
+/// Refuses (exit 2) an output whose provenance record does not name `gt` as its input:
+/// no record (not an output of `process`, e.g. the order of output and --gt swapped) or
+/// another input's hash (a stale output, or the wrong ground truth).
+fn check_provenance(output: &std::path::Path, gt: &std::path::Path) -> anyhow::Result<()> {
+    use crate::outputs::provenance::{keys, sha256_file};
+    let reader = LogReader::open(output)?;
+    let override_hint = "--no-provenance-check scores it anyway";
+    let Some(record) = crate::outputs::Provenance::read(&reader)? else {
+        return Err(super::Refused(format!(
+            "{} has no rigidflow provenance record: it was not written by `rigidflow process` \
+             (are the output and --gt {} in the wrong order?) or by a rigidflow that wrote none \
+             records; {override_hint}",
+            output.display(),
+            gt.display()
+        ))
+        .into());
+    };
+    let (gt_sha256, _) = sha256_file(gt)?;
+    let made_from = record.get(keys::INPUT_SHA256).unwrap_or("");
+    if made_from != gt_sha256 {
+        return Err(super::Refused(format!(
+            "{} was made from {} (sha256 {}), not from the ground-truth log {} (sha256 {}); \
+             score it against its own input, or {override_hint}",
+            output.display(),
+            record.get(keys::INPUT).unwrap_or("an unnamed input"),
+            if made_from.is_empty() {
+                "unknown"
+            } else {
+                made_from
+            },
+            gt.display(),
+            gt_sha256
+        ))
+        .into());
+    }
+    Ok(())
 }
 
 /// The synth report over the scored logs, `(output, gt, pairs)` in order.
@@ -340,6 +383,23 @@ fn evaluate_synth_log(
         ],
     )?;
     let out_reader = LogReader::open(output)?;
+    let has = |topic: &str| {
+        out_reader
+            .summary()
+            .is_none_or(|s| s.channels.values().any(|c| c.topic == topic))
+    };
+    let (has_flow, has_ef, has_psf) = (
+        has(topics::OPTICAL_FLOW),
+        has(topics::EGO_FLOW),
+        has(topics::PROJECTED_SCENE_FLOW),
+    );
+    if !has_flow {
+        eprintln!(
+            "rigidflow: {} has no {} (not among its --outputs): the flow and PSF EPE are not scored; `process --outputs default,optical_flow` writes it",
+            output.display(),
+            topics::OPTICAL_FLOW
+        );
+    }
     let out_topics = [
         topics::OPTICAL_FLOW,
         topics::EGO_FLOW,
@@ -373,15 +433,32 @@ fn evaluate_synth_log(
             };
             let est_c1 = pose(Some(est_c1), "/rigidflow/camera_motion")?;
             let ctx = |t: &str| format!("{t} at stamp {s}");
-            let est_flow = flow(
-                out.take(topics::OPTICAL_FLOW, s)?,
-                &ctx(topics::OPTICAL_FLOW),
-            )?;
-            let est_ef = flow(out.take(topics::EGO_FLOW, s)?, &ctx(topics::EGO_FLOW))?;
-            let est_psf = flow(
-                out.take(topics::PROJECTED_SCENE_FLOW, s)?,
-                &ctx(topics::PROJECTED_SCENE_FLOW),
-            )?;
+            let est_flow = has_flow
+                .then(|| {
+                    flow(
+                        out.take(topics::OPTICAL_FLOW, s)?,
+                        &ctx(topics::OPTICAL_FLOW),
+                    )
+                })
+                .transpose()?;
+            // Without the raw fields, eq. 4 and 5 from the output's camera motion and the
+            // log's depth: what `process` computes (the same function of the same inputs).
+            let est_ef = if has_ef {
+                flow(out.take(topics::EGO_FLOW, s)?, &ctx(topics::EGO_FLOW))?
+            } else {
+                motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &est_c1)?
+            };
+            let est_psf = if has_psf {
+                Some(flow(
+                    out.take(topics::PROJECTED_SCENE_FLOW, s)?,
+                    &ctx(topics::PROJECTED_SCENE_FLOW),
+                )?)
+            } else {
+                est_flow
+                    .as_ref()
+                    .map(|f| motion::projected_scene_flow(f, &est_ef))
+                    .transpose()?
+            };
             let est_rigid = mask(out.take(topics::RIGIDITY, s)?, &ctx(topics::RIGIDITY))?;
             // The network's own pose (`--pose rtn`) is unrefined by design, not a failure.
             let refined = match out.take(topics::STATS, s)? {
@@ -402,9 +479,15 @@ fn evaluate_synth_log(
                 non_rigid,
                 bucket: bucket(non_rigid),
                 refined,
-                flow_epe_px: end_point_error(&est_flow, &gt_flow, None)?.mean_px,
+                flow_epe_px: match &est_flow {
+                    Some(f) => end_point_error(f, &gt_flow, None)?.mean_px,
+                    None => None,
+                },
                 ef_epe_px: end_point_error(&est_ef, &gt_ef, None)?.mean_px,
-                psf_epe_px: end_point_error(&est_psf, &gt_psf, None)?.mean_px,
+                psf_epe_px: match &est_psf {
+                    Some(f) => end_point_error(f, &gt_psf, None)?.mean_px,
+                    None => None,
+                },
                 rpe_t_m: rpe.translation_m,
                 rpe_r_deg: rpe.rotation_deg,
                 rigidity_mean_iou: rigidity_score(&est_rigid, &gt_rigid, None)?.mean_iou,

@@ -42,6 +42,11 @@ pub fn inspect_file(
         streams.as_ref().map_err(|e| e.clone()),
     );
     print!("{report}");
+    match crate::outputs::Provenance::read(&reader) {
+        Ok(Some(p)) => print!("{}", render_provenance(&p)),
+        Ok(None) => {}
+        Err(e) => eprintln!("rigidflow: the provenance record cannot be read: {e}"),
+    }
     let skipped = super::report_unreadable(&scan);
     if let Some(err) = scan.damage {
         if scan.messages_read == 0 {
@@ -60,6 +65,19 @@ pub fn inspect_file(
         return Ok(Outcome::DataLoss);
     }
     Ok(Outcome::Complete)
+}
+
+/// The provenance record of an output (`process`, `live`), one key a line.
+fn render_provenance(p: &crate::outputs::Provenance) -> String {
+    let width = p.entries().keys().map(|k| k.len()).max().unwrap_or(0);
+    let mut out = format!(
+        "provenance: metadata record {:?}\n",
+        crate::outputs::provenance::RECORD
+    );
+    for (k, v) in p.entries() {
+        let _ = writeln!(out, "  {k:<width$}  {v}");
+    }
+    out
 }
 
 fn fmt_stamp(ns: u64) -> String {

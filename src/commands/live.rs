@@ -69,7 +69,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                 rigidity: super::process::rigidity_stage(p, None)?,
                 pose: super::process::pose_stage(p),
             };
-            let sources = super::process::Sources {
+            let sources = crate::outputs::Sources {
                 flow: "dis",
                 rigidity: super::process::rigidity_name(p.rigidity),
                 pose: p.pose.name(),
@@ -78,12 +78,63 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         }
     };
     let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
-    let kept_frames = super::process::KeptFrames::new(recorder.is_some());
+    let mut provenance = super::process::planned_provenance(
+        "live",
+        p,
+        [
+            args.stream.to_cli_args(),
+            args.intrinsics.to_cli_args(),
+            vec![
+                "--compression".into(),
+                crate::cli::value_name(&args.compression),
+                "--pairs-in-flight".into(),
+                args.pairs_in_flight.to_string(),
+            ],
+            if args.realtime {
+                vec!["--realtime".into()]
+            } else {
+                vec![]
+            },
+        ]
+        .concat(),
+    )?;
+    let frame_id = match (&scanned, &streams) {
+        (Some(log), Some(streams)) => super::process::color_frame_id(log, streams),
+        _ => crate::import::CAMERA_FRAME.to_string(),
+    };
+    let input_hash = match &from {
+        Some(path) if args.output.is_some() => {
+            let path = path.clone();
+            Some(super::process::InputHash::Running(std::thread::spawn(
+                move || crate::outputs::provenance::sha256_file(&path),
+            )))
+        }
+        _ => {
+            provenance.set(
+                crate::outputs::provenance::keys::INPUT,
+                format!("listen:{}", args.run_id),
+            );
+            None
+        }
+    };
     let mut writer = args
         .output
         .as_deref()
         .map(|o| LogWriter::create_dropping_cache(o, args.compression))
-        .transpose()?;
+        .transpose()?
+        .map(|w| {
+            crate::outputs::PairWriter::new(
+                w,
+                p.outputs.clone(),
+                &frame_id,
+                p.point_stride.map(usize::from),
+                sources,
+                provenance,
+            )
+        });
+    let kept_frames = super::process::KeptFrames::new(
+        recorder.is_some() || writer.as_ref().is_some_and(|w| w.needs_frames()),
+    );
 
     // When each frame became available, by stamp: the start of its pair's latency.
     let available: Mutex<HashMap<u64, Instant>> = Mutex::new(HashMap::new());
@@ -198,11 +249,11 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         if let Some(t) = t {
             latencies_ms.push(now.duration_since(t).as_secs_f64() * 1e3);
         }
+        let frame0 = kept_frames.take(pair.stamp_ns);
         if let Some(w) = writer.as_mut() {
-            super::process::write_pair(w, &pair, &sources).map_err(edge)?;
+            w.write(&pair, frame0.as_ref()).map_err(edge)?;
         }
         if let Some(rec) = recorder.as_mut() {
-            let frame0 = kept_frames.take(pair.stamp_ns);
             let latency = [("latency", latencies_ms.last().copied().unwrap_or(f64::NAN))];
             rec.log_pair(&crate::viz::PairView::from_pair_msg(
                 &pair,
@@ -226,8 +277,15 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
             return Err(e).context("live run");
         }
     };
-    if let Some(w) = writer {
-        w.finish()?;
+    if let Some(mut w) = writer {
+        if let (Some(hash), Some(path)) = (input_hash, &from) {
+            hash.record(path, w.provenance_mut())?;
+        }
+        w.finish(if stop.load(Ordering::SeqCst) {
+            "incomplete: interrupted"
+        } else {
+            crate::outputs::provenance::COMPLETE
+        })?;
     }
     if let Some(rec) = recorder {
         rec.finish()?;

@@ -22,6 +22,12 @@ pub enum Outcome {
     DataLoss,
 }
 
+/// Inputs refused before any work (exit 2, like a bad argument); the message says why
+/// and what to do.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(pub String);
+
 /// A progress bar on stderr (hidden when stderr is not a terminal).
 pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::with_draw_target(

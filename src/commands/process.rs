@@ -18,9 +18,11 @@ use crate::cli::{FlowArg, PipelineArgs, ProcessArgs, RigidityArg, TransportArg};
 use crate::flow::PairFlow;
 use crate::log::aux::{AuxReader, GroundTruthFlow};
 use crate::log::rgbd::{scan_input, LogScan, RgbdReader};
-use crate::log::{ros, schema, topics, LogError, LogReader, LogWriter};
+use crate::log::{topics, LogError, LogReader, LogWriter};
+pub use crate::outputs::Sources;
+use crate::outputs::{provenance, PairWriter, Provenance};
 use crate::pipeline::graph::{self, GraphConfig, PipelineError, RunReport, Stages};
-use crate::pipeline::pair::{rigid_ratio, PoseConfig, VerifyConfig};
+use crate::pipeline::pair::{PoseConfig, VerifyConfig};
 use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
 use crate::pipeline::transport::{shm, Transport};
 use crate::pipeline::wire::PairMsg;
@@ -70,6 +72,37 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         })?;
     let skipped_messages = super::report_unreadable(&log);
     let pipeline = &args.pipeline;
+    let provenance = planned_provenance(
+        "process",
+        pipeline,
+        [
+            args.stream.to_cli_args(),
+            args.intrinsics.to_cli_args(),
+            vec![
+                "--compression".into(),
+                crate::cli::value_name(&args.compression),
+            ],
+        ]
+        .concat(),
+    )?;
+    let input_hash = if args.skip_existing {
+        let hash = provenance::sha256_file(&input)?;
+        let mut planned = provenance.clone();
+        planned.set_input(&input, hash.clone());
+        if let Some(why) = already_done(&output, &planned) {
+            eprintln!(
+                "rigidflow: {}: {why}; skipped (--skip-existing)",
+                output.display()
+            );
+            println!("kept {}", output.display());
+            return Ok(Outcome::Complete);
+        }
+        InputHash::Done(hash)
+    } else {
+        // Beside the run, on a thread of its own; joined when the output is finished.
+        let path = input.clone();
+        InputHash::Running(std::thread::spawn(move || provenance::sha256_file(&path)))
+    };
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
     // Opened before any output exists, so a refused transport leaves nothing behind.
     let transport = if args.processes {
@@ -79,9 +112,18 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     };
 
     let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
-    // Frames kept for the recording (the sink sees only the pair results).
-    let kept_frames = KeptFrames::new(recorder.is_some());
-    let mut writer = LogWriter::create_dropping_cache(&output, args.compression)?;
+    let frame_id = color_frame_id(&log, &streams);
+    let mut writer = PairWriter::new(
+        LogWriter::create_dropping_cache(&output, args.compression)?,
+        pipeline.outputs.clone(),
+        &frame_id,
+        pipeline.point_stride.map(usize::from),
+        sources,
+        provenance,
+    );
+    // Frames kept for the recording, the point cloud and the renderings (the sink sees
+    // only the pair results).
+    let kept_frames = KeptFrames::new(recorder.is_some() || writer.needs_frames());
     let pairs_total = streams.pairs.len().saturating_sub(1) as u64;
     let bar = super::progress_bar(pairs_total, "pairs");
     let started = Instant::now();
@@ -136,9 +178,9 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let sink = |pair: PairMsg| {
         notes.observe(&pair, &bar);
         let t = Instant::now();
-        write_pair(&mut writer, &pair, &sources).map_err(edge)?;
+        let frame0 = kept_frames.take(pair.stamp_ns);
+        writer.write(&pair, frame0.as_ref()).map_err(edge)?;
         if let Some(rec) = recorder.as_mut() {
-            let frame0 = kept_frames.take(pair.stamp_ns);
             let ms = [
                 ("write", t.elapsed().as_secs_f64() * 1e3),
                 (
@@ -188,7 +230,12 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             // A stage died or failed mid-run: keep what was finished (a valid, indexed
             // log of those pairs) and say that the rest is missing; unless the output
             // itself is what failed (a full disk) and cannot be closed either.
-            if let Err(closing) = writer.finish() {
+            let status = match e {
+                PipelineError::Stalled(_) => "incomplete: a stage stalled",
+                _ => "incomplete: the run failed",
+            };
+            input_hash.record(&input, writer.provenance_mut())?;
+            if let Err(closing) = writer.finish(status) {
                 if let Some(rec) = recorder {
                     rec.abandon();
                 }
@@ -215,7 +262,17 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
             return Ok(Outcome::DataLoss);
         }
     };
-    writer.finish()?;
+    let status = if stop.load(Ordering::SeqCst) {
+        "incomplete: interrupted"
+    } else if data_loss.is_some() {
+        "incomplete: the input is damaged"
+    } else if skipped_frames > 0 || skipped_messages {
+        "incomplete: unreadable frames were skipped"
+    } else {
+        provenance::COMPLETE
+    };
+    input_hash.record(&input, writer.provenance_mut())?;
+    writer.finish(status)?;
     if let Some(rec) = recorder {
         rec.finish()?;
     }
@@ -625,61 +682,77 @@ pub fn load_model(path: Option<&std::path::Path>) -> anyhow::Result<RtnModel> {
     }
 }
 
-/// The sources named in `PairStats`.
-pub struct Sources<'a> {
-    /// Flow source.
-    pub flow: &'a str,
-    /// Rigidity source.
-    pub rigidity: &'a str,
-    /// Pose method.
-    pub pose: &'a str,
+/// The hash of the input log: computed before the run (`--skip-existing`) or on a
+/// thread beside it.
+pub enum InputHash {
+    /// Computed.
+    Done((String, u64)),
+    /// Being computed.
+    Running(std::thread::JoinHandle<Result<(String, u64), LogError>>),
 }
 
-/// Writes one pair's `/rigidflow/*` messages at frame t's stamp.
-pub fn write_pair(
-    writer: &mut LogWriter,
-    msg: &PairMsg,
-    sources: &Sources,
-) -> Result<(), LogError> {
-    let t = msg.stamp_ns;
-    let pair = &msg.result;
-    let frame_id = crate::import::CAMERA_FRAME;
-    writer.write_mono8(topics::RIGIDITY, t, frame_id, &pair.rigidity)?;
-    writer.write_f32(topics::OPTICAL_FLOW, t, frame_id, &msg.optical_flow)?;
-    writer.write_f32(topics::EGO_FLOW, t, frame_id, &pair.motion.ego_motion_flow)?;
-    writer.write_f32(
-        topics::PROJECTED_SCENE_FLOW,
-        t,
-        frame_id,
-        &pair.motion.projected_scene_flow,
-    )?;
-    writer.write_f32(topics::SCENE_FLOW, t, frame_id, &pair.motion.scene_flow_m)?;
-    writer.write_transform_stamped(
-        topics::CAMERA_MOTION,
-        t,
-        topics::CAMERA_T1_FRAME,
-        topics::CAMERA_T0_FRAME,
-        &pair.cam1_from_cam0,
-    )?;
-    let stats = ros::PairStats {
-        header: crate::log::writer::header(t, frame_id),
-        stamp_next: ros::Time::from_ns(msg.stamp_next_ns),
-        pair_index: msg.pair_index,
-        points_used: pair.points_used as u32,
-        inliers: pair.inliers as u32,
-        rigid_ratio: rigid_ratio(&pair.rigidity) as f32,
-        residual_px: pair.residual_px as f32,
-        iterations: pair.iterations as u32,
-        refined: pair.refined,
-        flow_source: sources.flow.into(),
-        rigidity_source: sources.rigidity.into(),
-        pose_source: if pair.aligned {
-            format!("{}+direct", sources.pose).into()
-        } else {
-            sources.pose.into()
-        },
-    };
-    writer.write(topics::STATS, schema::PAIR_STATS, t, &stats)
+impl InputHash {
+    /// Sets the input of `provenance` (waiting for the hash if need be).
+    pub fn record(self, input: &Path, provenance: &mut Provenance) -> anyhow::Result<()> {
+        let hash = match self {
+            InputHash::Done(h) => h,
+            InputHash::Running(thread) => thread
+                .join()
+                .map_err(|_| anyhow::anyhow!("hashing {} failed", input.display()))??,
+        };
+        provenance.set_input(input, hash);
+        Ok(())
+    }
+}
+
+/// The provenance a run with these settings will write (without its input and status):
+/// version, commit, `command`, the settings that shape the output (`extra`: stream
+/// selection, intrinsics, compression), the outputs and the model.
+pub fn planned_provenance(
+    command: &str,
+    pipeline: &PipelineArgs,
+    extra: Vec<String>,
+) -> anyhow::Result<Provenance> {
+    let config = [pipeline.output_config_args(), extra].concat();
+    let mut p = Provenance::new(command, &config, &pipeline.outputs.to_string());
+    if pipeline.rigidity == RigidityArg::Rtn {
+        match &pipeline.model {
+            Some(path) => {
+                let bytes = std::fs::read(path)
+                    .with_context(|| format!("reading the RTN model {}", path.display()))?;
+                let name = path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                p.set_model(&name, &bytes);
+            }
+            None => p.set_model("shipped", SHIPPED_MODEL),
+        }
+    } else {
+        p.set(provenance::keys::MODEL, "none");
+    }
+    Ok(p)
+}
+
+/// Why `output` needs no new run for `planned`, if it does not: it is a finished log whose
+/// provenance is a complete run with the same settings and input.
+fn already_done(output: &Path, planned: &Provenance) -> Option<&'static str> {
+    let reader = LogReader::open(output).ok()?;
+    let found = Provenance::read(&reader).ok()??;
+    found
+        .is_complete_run_of(planned)
+        .then_some("already holds a complete run of this input with these settings")
+}
+
+/// The frame id of the input's colour images (the camera's optical frame, as the
+/// input's `/tf` names it), or [`crate::import::CAMERA_FRAME`] when unknown.
+pub fn color_frame_id(log: &LogScan, streams: &crate::log::RgbdStreams) -> String {
+    log.topics
+        .iter()
+        .find(|t| t.topic == streams.color_topic)
+        .and_then(|t| t.frame_id.clone())
+        .filter(|f| !f.is_empty())
+        .unwrap_or_else(|| crate::import::CAMERA_FRAME.to_string())
 }
 
 #[cfg(test)]

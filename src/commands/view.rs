@@ -50,6 +50,14 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<Outcome> {
     let out_reader = LogReader::open(&args.output)?;
     let pairs_total = stats_count(&out_reader);
     let mut pairs = OutputPairs::new(&out_reader)?;
+    let absent = pairs.absent_fields();
+    if !absent.is_empty() {
+        eprintln!(
+            "rigidflow: {} has no {} (not among its --outputs): those views stay empty; `process --outputs all` writes them",
+            args.output.display(),
+            absent.join(", ")
+        );
+    }
 
     let input = match &args.input {
         Some(path) => {
@@ -233,18 +241,31 @@ struct Parts {
     stats: Option<PairStatsFields>,
 }
 
+/// The dense float fields (`--outputs fields`), which a lean output leaves out.
+const FIELD_TOPICS: [&str; 4] = [
+    topics::OPTICAL_FLOW,
+    topics::EGO_FLOW,
+    topics::PROJECTED_SCENE_FLOW,
+    topics::SCENE_FLOW,
+];
+
 impl Parts {
-    fn missing(&self) -> Vec<&'static str> {
+    /// The topics this pair still lacks, of those the log has (`fields[i]`: the log has
+    /// [`FIELD_TOPICS`]`[i]`).
+    fn missing(&self, fields: &[bool; 4]) -> Vec<&'static str> {
         let mut m = Vec::new();
         let have = [
             (self.rigidity.is_some(), topics::RIGIDITY),
-            (self.optical_flow.is_some(), topics::OPTICAL_FLOW),
-            (self.ego_flow.is_some(), topics::EGO_FLOW),
             (
-                self.projected_scene_flow.is_some(),
+                self.optical_flow.is_some() || !fields[0],
+                topics::OPTICAL_FLOW,
+            ),
+            (self.ego_flow.is_some() || !fields[1], topics::EGO_FLOW),
+            (
+                self.projected_scene_flow.is_some() || !fields[2],
                 topics::PROJECTED_SCENE_FLOW,
             ),
-            (self.scene_flow.is_some(), topics::SCENE_FLOW),
+            (self.scene_flow.is_some() || !fields[3], topics::SCENE_FLOW),
             (self.camera_motion.is_some(), topics::CAMERA_MOTION),
             (self.stats.is_some(), topics::STATS),
         ];
@@ -256,28 +277,32 @@ impl Parts {
         m
     }
 
-    /// The pair, when every part is there.
+    /// The pair, when every part is there; a field the log does not hold is unknown
+    /// (NaN) at every pixel.
     fn into_pair(self, stamp0_ns: u64) -> Option<OutputPair> {
+        let (w, h) = self.rigidity.as_ref().map(|r| (r.width, r.height))?;
+        let unknown = || Plane::filled(w, h, [f32::NAN; 2]);
         match self {
             Parts {
                 rigidity: Some(rigidity),
-                optical_flow: Some(optical_flow),
-                ego_flow: Some(ego_motion_flow),
-                projected_scene_flow: Some(projected_scene_flow),
-                scene_flow: Some(scene_flow_m),
+                optical_flow,
+                ego_flow,
+                projected_scene_flow,
+                scene_flow,
                 camera_motion: Some(cam1_from_cam0),
                 stats: Some(s),
             } => Some(OutputPair {
                 pair_index: s.pair_index,
                 stamp0_ns,
                 stamp1_ns: s.stamp1_ns,
-                optical_flow,
+                optical_flow: optical_flow.unwrap_or_else(unknown),
                 result: PairResult {
                     cam1_from_cam0,
                     motion: MotionFields {
-                        ego_motion_flow,
-                        projected_scene_flow,
-                        scene_flow_m,
+                        ego_motion_flow: ego_flow.unwrap_or_else(unknown),
+                        projected_scene_flow: projected_scene_flow.unwrap_or_else(unknown),
+                        scene_flow_m: scene_flow
+                            .unwrap_or_else(|| Plane::filled(w, h, [f32::NAN; 3])),
                     },
                     rigidity,
                     points_used: s.points_used as usize,
@@ -302,6 +327,8 @@ pub struct OutputPairs {
     counts: HashMap<String, u64>,
     partial: BTreeMap<u64, Parts>,
     done: bool,
+    /// Which of [`FIELD_TOPICS`] the log has (all of them when it has no summary).
+    fields: [bool; 4],
 }
 
 impl OutputPairs {
@@ -313,7 +340,22 @@ impl OutputPairs {
             counts: HashMap::new(),
             partial: BTreeMap::new(),
             done: false,
+            fields: FIELD_TOPICS.map(|t| {
+                reader
+                    .summary()
+                    .is_none_or(|s| s.channels.values().any(|c| c.topic == t))
+            }),
         })
+    }
+
+    /// The dense fields the log does not hold (shown as unknown).
+    pub fn absent_fields(&self) -> Vec<&'static str> {
+        FIELD_TOPICS
+            .iter()
+            .zip(self.fields)
+            .filter(|(_, has)| !has)
+            .map(|(t, _)| *t)
+            .collect()
     }
 
     /// The next complete pair; `None` at the end. Damage to the file ends the stream and
@@ -361,7 +403,7 @@ impl OutputPairs {
             let complete = self
                 .partial
                 .get(&stamp)
-                .is_some_and(|p| p.missing().is_empty());
+                .is_some_and(|p| p.missing(&self.fields).is_empty());
             if complete {
                 if let Some(pair) = self.partial.remove(&stamp).and_then(|p| p.into_pair(stamp)) {
                     return Ok(Some(pair));
@@ -375,7 +417,7 @@ impl OutputPairs {
     pub fn incomplete(&self) -> Vec<(u64, Vec<&'static str>)> {
         self.partial
             .iter()
-            .map(|(s, p)| (*s, p.missing()))
+            .map(|(s, p)| (*s, p.missing(&self.fields)))
             .collect()
     }
 }

@@ -1,0 +1,86 @@
+//! Pictures of a pair for image viewers, as JPEG `CompressedImage`s: the rigidity mask
+//! over frame t's colour image, and the flows of equations 4-5 (and the optical flow) on
+//! the Middlebury colour wheel that the `.rrd` recording uses, at one scale per pair so
+//! the three flows compare.
+
+use crate::frame::{ColorImage, FlowField, Mask, Plane};
+use crate::refine::is_rigid;
+use crate::viz::images::{encode_jpeg, flow_scale, FlowColorTable};
+
+/// JPEG quality of the renderings.
+pub const JPEG_QUALITY: u8 = 85;
+
+/// Colour of moving pixels in the overlay.
+const MOVING_RGB: [u16; 3] = [255, 40, 40];
+
+/// Frame t's colour image with moving pixels tinted red (60 %) and static ones as they
+/// are; a mask of another size gives the colour image unchanged.
+pub fn rigidity_overlay(color: &ColorImage, rigidity: &Mask) -> ColorImage {
+    let same = color.width == rigidity.width && color.height == rigidity.height;
+    let data = color
+        .data
+        .iter()
+        .zip(rigidity.data.iter().chain(std::iter::repeat(&255)))
+        .map(|(c, &m)| {
+            if !same || is_rigid(m) {
+                *c
+            } else {
+                std::array::from_fn(|i| ((c[i] as u16 * 2 + MOVING_RGB[i] * 3) / 5) as u8)
+            }
+        })
+        .collect();
+    Plane {
+        width: color.width,
+        height: color.height,
+        data,
+    }
+}
+
+/// The colour-wheel pictures of a pair's flows, sharing one scale.
+pub struct FlowPictures {
+    table: FlowColorTable,
+}
+
+impl Default for FlowPictures {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl FlowPictures {
+    /// Builds the colour table (once per output).
+    pub fn new() -> Self {
+        Self {
+            table: FlowColorTable::new(),
+        }
+    }
+
+    /// `flow` on the wheel at the scale of `all` (the pair's flows).
+    pub fn picture(&self, flow: &FlowField, all: &[&FlowField]) -> ColorImage {
+        self.table.picture(flow, flow_scale(all))
+    }
+}
+
+/// A picture as JPEG bytes.
+pub fn jpeg(img: &ColorImage) -> Result<Vec<u8>, String> {
+    encode_jpeg(img, JPEG_QUALITY)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Moving pixels turn red, static ones keep their colour.
+    #[test]
+    fn overlay_tints_moving_pixels() {
+        let color = Plane::from_vec(2, 1, vec![[10, 20, 30], [10, 20, 30]]).unwrap();
+        let mask = Plane::from_vec(2, 1, vec![255, 0]).unwrap();
+        let o = rigidity_overlay(&color, &mask);
+        assert_eq!(o.data[0], [10, 20, 30]);
+        assert!(
+            o.data[1][0] > 150 && o.data[1][1] < 40 && o.data[1][2] < 40,
+            "{:?}",
+            o.data[1]
+        );
+    }
+}
