@@ -7,10 +7,12 @@
 //! - [`RigidityStage`]: the RTN of section 4.1 run both ways (or ground truth, or none).
 //! - [`PoseStage`]: the refinement of section 4.2 and the composition of eqs. 3-5.
 
+use std::time::Instant;
+
 use thiserror::Error;
 
 use super::pair::{estimate_pair, PairInputs, PoseConfig};
-use super::wire::{FlowPairMsg, PairMsg, RigidityMsg};
+use super::wire::{FlowPairMsg, PairMsg, RigidityMsg, StageMs};
 use crate::camera::Se3;
 use crate::flow::PairFlow;
 use crate::frame::{Mask, RgbdFrame};
@@ -60,6 +62,7 @@ impl FlowStage {
 
     /// Forward (t → t+1) and backward (t+1 → t) flow of the pair, tagged with frame t.
     pub fn process(&mut self, f0: &RgbdFrame, f1: &RgbdFrame) -> Result<FlowPairMsg, StageError> {
+        let started = Instant::now();
         let (forward, backward) = self.flow.pair_flow(f0, f1).map_err(|e| StageError::Flow {
             stamp_ns: f0.stamp_ns,
             detail: e.to_string(),
@@ -69,6 +72,7 @@ impl FlowStage {
             stamp_ns: f0.stamp_ns,
             forward,
             backward,
+            flow_ms: elapsed_ms(started),
         })
     }
 }
@@ -107,6 +111,7 @@ impl RigidityStage {
 
     /// The rigidity of frames t and t+1 and the initial `cam1_from_cam0`.
     pub fn process(&mut self, f0: &RgbdFrame, f1: &RgbdFrame) -> Result<RigidityMsg, StageError> {
+        let started = Instant::now();
         let fail = |detail: String| StageError::Rigidity {
             stamp_ns: f0.stamp_ns,
             detail,
@@ -142,6 +147,7 @@ impl RigidityStage {
             rigidity1,
             output_rigidity0,
             init,
+            rigidity_ms: elapsed_ms(started),
         })
     }
 }
@@ -205,6 +211,7 @@ impl PoseStage {
         flow: FlowPairMsg,
         rigidity: &RigidityMsg,
     ) -> Result<PairMsg, StageError> {
+        let started = Instant::now();
         let inputs = PairInputs {
             frame0: f0,
             frame1: f1,
@@ -232,6 +239,17 @@ impl PoseStage {
             stamp_next_ns: f1.stamp_ns,
             optical_flow: flow.forward,
             result,
+            stage_ms: StageMs {
+                flow: flow.flow_ms,
+                rigidity: rigidity.rigidity_ms,
+                pose_compose: elapsed_ms(started),
+            },
         })
     }
+}
+
+/// Milliseconds since `started` (the stage times of [`StageMs`]: wall clock, for the
+/// recording only, never for the output log).
+fn elapsed_ms(started: Instant) -> f64 {
+    started.elapsed().as_secs_f64() * 1e3
 }

@@ -951,7 +951,13 @@ pub struct FlowPairMsg {
     pub forward: FlowField,
     /// Flow t+1 → t.
     pub backward: FlowField,
+    /// Wall-clock milliseconds the flow stage spent on the pair (for the recording only,
+    /// never written to the output log; NaN when unknown).
+    pub flow_ms: f64,
 }
+
+/// Scalar of a [`FlowPairMsg`]: the stage's milliseconds.
+const FLOW_MS: usize = 0;
 
 impl Wire for FlowPairMsg {
     const KIND: u16 = 2;
@@ -967,6 +973,7 @@ impl Wire for FlowPairMsg {
     fn fill_header(&self, h: &mut SampleHeader) {
         h.sequence = self.seq;
         h.stamp_ns = self.stamp_ns;
+        h.scalars[FLOW_MS] = self.flow_ms;
     }
 
     fn from_view(v: &WireView<'_>) -> Result<Self, WireError> {
@@ -975,6 +982,7 @@ impl Wire for FlowPairMsg {
             stamp_ns: v.header().stamp_ns,
             forward: v.plane(0, "forward")?,
             backward: v.plane(1, "backward")?,
+            flow_ms: v.scalar(FLOW_MS),
         })
     }
 }
@@ -997,7 +1005,12 @@ pub struct RigidityMsg {
     pub output_rigidity0: Option<Mask>,
     /// Initial camera motion cam1_from_cam0 (the RTN pose, or identity).
     pub init: Se3,
+    /// Wall-clock milliseconds the rigidity stage spent on the pair (recording only).
+    pub rigidity_ms: f64,
 }
+
+/// Scalars of a [`RigidityMsg`]: the initial pose at 0..7, the stage's milliseconds at 7.
+const RIGIDITY_MS: usize = 7;
 
 impl Wire for RigidityMsg {
     const KIND: u16 = 3;
@@ -1015,6 +1028,7 @@ impl Wire for RigidityMsg {
         h.sequence = self.seq;
         h.stamp_ns = self.stamp_ns;
         put_pose(h, 0, &self.init);
+        h.scalars[RIGIDITY_MS] = self.rigidity_ms;
     }
 
     fn from_view(v: &WireView<'_>) -> Result<Self, WireError> {
@@ -1025,6 +1039,7 @@ impl Wire for RigidityMsg {
             rigidity1: v.optional_plane(1, "rigidity1")?,
             output_rigidity0: v.optional_plane(2, "output_rigidity0")?,
             init: v.pose(0),
+            rigidity_ms: v.scalar(RIGIDITY_MS),
         })
     }
 }
@@ -1042,11 +1057,40 @@ pub struct PairMsg {
     pub optical_flow: FlowField,
     /// Camera motion, motion fields, rigidity and statistics.
     pub result: PairResult,
+    /// Wall-clock time of each stage on this pair. Travels with the pair so that the
+    /// recording can show it whatever the transport; never written to the output log
+    /// (which stays byte-identical across transports and thread counts).
+    pub stage_ms: StageMs,
 }
 
-/// Scalars of a [`PairMsg`]: pose at 0..7, residual at 7.
+/// Wall-clock milliseconds the stages spent on one pair (NaN: unknown).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StageMs {
+    /// The optical flow, both directions.
+    pub flow: f64,
+    /// The rigidity (RTN both ways, ground truth or none) and the initial pose.
+    pub rigidity: f64,
+    /// The refinement of the camera motion and the composition of eqs. 3-5.
+    pub pose_compose: f64,
+}
+
+impl Default for StageMs {
+    /// All unknown.
+    fn default() -> Self {
+        Self {
+            flow: f64::NAN,
+            rigidity: f64::NAN,
+            pose_compose: f64::NAN,
+        }
+    }
+}
+
+/// Scalars of a [`PairMsg`]: pose at 0..7, residual at 7, stage milliseconds at 8..11.
 const PAIR_POSE: usize = 0;
 const PAIR_RESIDUAL: usize = 7;
+const PAIR_FLOW_MS: usize = 8;
+const PAIR_RIGIDITY_MS: usize = 9;
+const PAIR_POSE_MS: usize = 10;
 /// Integers of a [`PairMsg`].
 const PAIR_POINTS_USED: usize = 0;
 const PAIR_INLIERS: usize = 1;
@@ -1077,6 +1121,9 @@ impl Wire for PairMsg {
         h.stamp_next_ns = self.stamp_next_ns;
         put_pose(h, PAIR_POSE, &r.cam1_from_cam0);
         h.scalars[PAIR_RESIDUAL] = r.residual_px;
+        h.scalars[PAIR_FLOW_MS] = self.stage_ms.flow;
+        h.scalars[PAIR_RIGIDITY_MS] = self.stage_ms.rigidity;
+        h.scalars[PAIR_POSE_MS] = self.stage_ms.pose_compose;
         h.integers[PAIR_POINTS_USED] = r.points_used as u64;
         h.integers[PAIR_INLIERS] = r.inliers as u64;
         h.integers[PAIR_ITERATIONS] = r.iterations as u64;
@@ -1121,6 +1168,11 @@ impl Wire for PairMsg {
                 refined: v.flag(PAIR_REFINED, "refined")?,
                 aligned: v.flag(PAIR_ALIGNED, "aligned")?,
                 failure,
+            },
+            stage_ms: StageMs {
+                flow: v.scalar(PAIR_FLOW_MS),
+                rigidity: v.scalar(PAIR_RIGIDITY_MS),
+                pose_compose: v.scalar(PAIR_POSE_MS),
             },
         })
     }
@@ -1207,6 +1259,11 @@ mod tests {
                 aligned: true,
                 failure,
             },
+            stage_ms: StageMs {
+                flow: 12.5,
+                rigidity: f64::NAN,
+                pose_compose: 3.25,
+            },
         }
     }
 
@@ -1256,8 +1313,10 @@ mod tests {
             stamp_ns: 99,
             forward: plane(3, 2, |i| [i as f32, f32::NAN]),
             backward: plane(3, 2, |i| [-(i as f32), 0.5]),
+            flow_ms: 4.75,
         };
         let back = round_trip(&flow);
+        assert_eq!(back.flow_ms, 4.75);
         assert_eq!(bits(&back.forward.data), bits(&flow.forward.data));
         assert_eq!(back.backward, flow.backward);
         assert_eq!((back.seq, back.stamp_ns), (5, 99));
@@ -1278,8 +1337,10 @@ mod tests {
                 rigidity1: m1,
                 output_rigidity0: out0,
                 init: pose(),
+                rigidity_ms: 8.5,
             };
             let back = round_trip(&msg);
+            assert_eq!(back.rigidity_ms, 8.5);
             assert_eq!(back.rigidity0, msg.rigidity0);
             assert_eq!(back.rigidity1, msg.rigidity1);
             assert_eq!(back.output_rigidity0, msg.output_rigidity0);
@@ -1325,6 +1386,10 @@ mod tests {
                 (1234, 1000, 7, false, true)
             );
             assert_eq!(b.failure, r.failure);
+            // The stage times travel too (NaN: unknown), bit for bit.
+            assert_eq!(back.stage_ms.flow, 12.5);
+            assert!(back.stage_ms.rigidity.is_nan());
+            assert_eq!(back.stage_ms.pose_compose, 3.25);
         }
     }
 
