@@ -132,6 +132,43 @@ pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
     valid_depth(d).then_some(d as f64)
 }
 
+/// True when the valid depths of the (up to) four pixels around sub-pixel position
+/// `(x, y)` differ by more than [`DEPTH_DISCONTINUITY_RATIO`]: the position lies on a
+/// depth edge, where the depth of the surface it belongs to is not known. Positions
+/// outside the image are not on an edge (they have no depth at all).
+#[inline]
+pub fn straddles_depth_edge(depth_m: &DepthImage, x: f64, y: f64) -> bool {
+    let (w, h) = (depth_m.width, depth_m.height);
+    if w == 0 || h == 0 || depth_m.data.len() != w * h {
+        return false;
+    }
+    if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
+        return false;
+    }
+    // x, y ≥ -0.5 here: the floor of a clamped non-negative value.
+    let x0 = (x.max(0.0) as usize).min(w - 1);
+    let y0 = (y.max(0.0) as usize).min(h - 1);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
+    for (px, py) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
+        let d = depth_m.data[py * w + px];
+        if valid_depth(d) {
+            lo = lo.min(d);
+            hi = hi.max(d);
+        }
+    }
+    hi > 0.0 && f64::from(hi) > f64::from(lo) * DEPTH_DISCONTINUITY_RATIO
+}
+
+/// True when pixel `(x, y)` lies on a depth edge of `depth_m`: the 2×2 blocks it shares
+/// with its upper-left and its lower-right neighbours ([`straddles_depth_edge`]).
+#[inline]
+pub fn on_depth_edge(depth_m: &DepthImage, x: usize, y: usize) -> bool {
+    let (x, y) = (x as f64, y as f64);
+    straddles_depth_edge(depth_m, x - 0.5, y - 0.5)
+        || straddles_depth_edge(depth_m, x + 0.5, y + 0.5)
+}
+
 /// Eq. 4 at one pixel: the ego-motion flow of pixel `(u, v)` at depth `depth_m`, i.e.
 /// `π(C1 π⁻¹(u, z)) − u`; `None` when the moved point is behind the camera.
 #[inline]
@@ -149,7 +186,7 @@ pub fn ego_motion_flow_at(
 
 /// Eq. 3 at one pixel: the 3D scene flow of pixel `(u, v)` with frame-t depth `depth0_m`
 /// and optical flow `flow`, the frame-(t+1) depth sampled at the flow target; `None`
-/// where the target is outside frame t+1 or has no valid depth.
+/// where the target is outside frame t+1, has no valid depth or lies on a depth edge.
 #[inline]
 pub fn scene_flow_at(
     intrinsics: &Intrinsics,
@@ -161,6 +198,9 @@ pub fn scene_flow_at(
     flow: [f64; 2],
 ) -> Option<[f64; 3]> {
     let (u1, v1) = (u + flow[0], v + flow[1]);
+    if straddles_depth_edge(depth1_m, u1, v1) {
+        return None;
+    }
     let z1 = sample_depth_m(depth1_m, u1, v1)?;
     let p1_in_cam0: Point3<f64> = cam0_from_cam1 * intrinsics.unproject(u1, v1, z1);
     let d = p1_in_cam0 - intrinsics.unproject(u, v, depth0_m);
@@ -224,8 +264,9 @@ pub fn projected_scene_flow(
 
 /// Eq. 3 over the image: 3D scene flow in metres, frame-t camera coordinates, from the
 /// depths of both frames, the optical flow t → t+1 and the camera motion; NaN where the
-/// frame-t depth is invalid, the flow is not finite, or the flow target is outside
-/// frame t+1 or has no valid depth.
+/// frame-t depth is invalid or on a depth edge ([`on_depth_edge`]), the flow is not
+/// finite, or the flow target is outside frame t+1, has no valid depth or lies on a
+/// depth edge.
 pub fn scene_flow(
     intrinsics: &Intrinsics,
     depth0_m: &DepthImage,
@@ -250,7 +291,11 @@ pub fn scene_flow(
             for (x, o) in out_row.iter_mut().enumerate() {
                 let d0 = *depth0_m.at(x, y);
                 let [du, dv] = *optical_flow.at(x, y);
-                if !valid_depth(d0) || !du.is_finite() || !dv.is_finite() {
+                if !valid_depth(d0)
+                    || !du.is_finite()
+                    || !dv.is_finite()
+                    || on_depth_edge(depth0_m, x, y)
+                {
                     continue;
                 }
                 let flow = [du as f64, dv as f64];
@@ -272,7 +317,12 @@ pub fn scene_flow(
 
 /// All three motion fields of a pair (equations 3-5), from the intrinsics, the depths of
 /// frames t and t+1 (metres, 0 = invalid), the optical flow t → t+1 and the camera
-/// motion C1 (`cam1_from_cam0`, e.g. the refined pose).
+/// motion C1 (`cam1_from_cam0`, e.g. the refined pose). The scene flow is NaN where its
+/// eq. 3 has no answer: invalid depth, a pixel on a depth edge of frame t
+/// ([`on_depth_edge`]), unknown flow, a flow target outside frame t+1, without depth
+/// there, or on a depth edge of frame t+1 ([`straddles_depth_edge`]).
+/// The pipeline adds the pixels the forward-backward check calls occluded
+/// (`pipeline::pair`).
 pub fn compose(
     intrinsics: &Intrinsics,
     depth0_m: &DepthImage,
@@ -335,7 +385,18 @@ pub fn compose(
                 if !(du.is_finite() && dv.is_finite()) {
                     continue;
                 }
+                // A pixel on a depth edge of frame t: its depth may be either side's
+                // (or a mix), and the flow there follows one or the other.
+                if on_depth_edge(depth0_m, x, y) {
+                    continue;
+                }
                 let (u1, v1) = (x as f64 + du as f64, y as f64 + dv as f64);
+                // Across a depth edge z₁ is not known: the flow target may be the
+                // foreground or the background, and either choice draws metres of
+                // motion that never happened.
+                if straddles_depth_edge(depth1_m, u1, v1) {
+                    continue;
+                }
                 let Some(z1) = sample_depth_m(depth1_m, u1, v1) else {
                     continue;
                 };
@@ -389,9 +450,10 @@ mod tests {
     use crate::refine::test_scene::Scene;
     use nalgebra::Vector3;
 
-    /// Frame-t pixels whose flow target lies inside one surface of frame t+1 (all four
-    /// neighbours of the target see the same surface as the pixel), i.e. where depth
-    /// sampling is exact and the pixel is not occluded.
+    /// Frame-t pixels inside one surface (their 3×3 neighbourhood sees the same surface)
+    /// whose flow target lies inside that surface of frame t+1 (all four neighbours of
+    /// the target see it), i.e. where depth sampling is exact, the pixel is not occluded
+    /// and not on a depth edge.
     fn interior(scene: &Scene) -> Vec<(usize, usize)> {
         let (f0, f1) = (scene.render(0), scene.render(1));
         let mut out = Vec::new();
@@ -407,6 +469,13 @@ mod tests {
                     continue;
                 }
                 let id = *f0.surface.at(x, y);
+                let inside = (x.saturating_sub(1)..=(x + 1).min(scene.width - 1)).all(|a| {
+                    (y.saturating_sub(1)..=(y + 1).min(scene.height - 1))
+                        .all(|b| *f0.surface.at(a, b) == id)
+                });
+                if !inside {
+                    continue;
+                }
                 let (x0, y0) = (u.floor() as usize, v.floor() as usize);
                 let same = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)]
                     .iter()
@@ -603,5 +672,38 @@ mod tests {
         assert_eq!(sample_depth_m(&d, -0.6, 2.0), None);
         assert_eq!(sample_depth_m(&d, 2.0, f64::NAN), None);
         assert_eq!(sample_depth_m(&d, 9.4, 9.4), Some(5.0));
+    }
+
+    #[test]
+    fn a_flow_target_on_a_depth_edge_has_no_scene_flow() {
+        // Frame t+1: a wall at 4 m with a box at 1 m in columns 5.. . A pixel whose flow
+        // lands between columns 4 and 5 straddles the edge: its z₁ could be 1 m or 4 m,
+        // so its scene flow is unknown (NaN), not a 3 m streak. A target inside either
+        // surface keeps its scene flow, and so does one next to a hole (invalid depth).
+        let k = Intrinsics::new(50.0, 50.0, 4.5, 4.5);
+        let d0 = DepthImage::filled(10, 10, 4.0);
+        let mut d1 = DepthImage::filled(10, 10, 4.0);
+        for y in 0..10 {
+            for x in 5..10 {
+                *d1.at_mut(x, y) = 1.0;
+            }
+        }
+        *d1.at_mut(1, 1) = 0.0;
+        let mut flow = FlowField::filled(10, 10, [0.0, 0.0]);
+        *flow.at_mut(4, 3) = [0.5, 0.0]; // target x = 4.5: on the edge
+        *flow.at_mut(2, 3) = [0.5, 0.0]; // target x = 2.5: on the wall
+        *flow.at_mut(7, 3) = [0.5, 0.0]; // target x = 7.5: on the box
+        *flow.at_mut(1, 2) = [0.0, -0.5]; // target beside the hole at (1, 1)
+        let m = compose(&k, &d0, &d1, &flow, &Se3::identity()).unwrap();
+        assert!(m.scene_flow_m.at(4, 3).iter().all(|c| c.is_nan()));
+        assert!(m.scene_flow_m.at(2, 3).iter().all(|c| c.is_finite()));
+        assert!(m.scene_flow_m.at(7, 3).iter().all(|c| c.is_finite()));
+        assert!(m.scene_flow_m.at(1, 2).iter().all(|c| c.is_finite()));
+        // The box pixel moved 3 m towards the camera; the wall pixel did not move.
+        assert!((m.scene_flow_m.at(7, 3)[2] + 3.0).abs() < 1e-4);
+        assert!(m.scene_flow_m.at(2, 3)[2].abs() < 1e-4);
+        assert!(straddles_depth_edge(&d1, 4.5, 3.0));
+        assert!(!straddles_depth_edge(&d1, 20.0, 3.0));
+        assert!(!straddles_depth_edge(&d1, 0.5, 0.5));
     }
 }

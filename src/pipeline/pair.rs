@@ -9,6 +9,7 @@
 //! pose, and the output mask's moving regions that the final motion explains are static.
 
 use crate::camera::Se3;
+use crate::flow::consistency::occlusion_mask;
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::motion::{self, MotionFields};
 use crate::refine::depth_guide::{DepthGuide, DepthGuideConfig};
@@ -412,7 +413,12 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         aligned = outcome.accepted;
         cam1_from_cam0 = outcome.cam1_from_cam0;
     }
-    let motion = compose(inputs, &cam1_from_cam0)?;
+    let motion = compose(
+        inputs,
+        &cam1_from_cam0,
+        result.as_ref().ok().map(|r| &r.occlusion),
+        cfg.refine.consistency_threshold_px,
+    )?;
     // The output mask: the check once more, stricter, against the final motion, from the
     // mask the checked refinement used; or, where the mask was dropped (it left too few
     // static points) and the pose came from every pixel, from all rigid, as that pose
@@ -495,7 +501,12 @@ fn network_pair(
     inputs: &PairInputs,
     depth_guide: Option<&mut DepthGuide>,
 ) -> Result<PairResult, PairError> {
-    let motion = compose(inputs, &inputs.init)?;
+    let motion = compose(
+        inputs,
+        &inputs.init,
+        None,
+        cfg.refine.consistency_threshold_px,
+    )?;
     let mut rigidity = match inputs.output_mask0() {
         Some(mask0) => mask0.clone(),
         None => all_rigid_like(inputs.frame0),
@@ -566,16 +577,61 @@ fn snap_coarse(guide: &mut DepthGuide, mask: &Mask) -> Result<Mask, PairError> {
         .map_err(|(w, h)| size_error((w, h), mask))
 }
 
-/// The motion fields (eqs. 3-5) of a pair under a camera motion.
-fn compose(inputs: &PairInputs, cam1_from_cam0: &Se3) -> Result<MotionFields, PairError> {
-    motion::compose(
+/// The motion fields (eqs. 3-5) of a pair under a camera motion. The 3D scene flow is
+/// NaN where the 3D motion of the pixel is not known: besides what eq. 3 itself cannot
+/// answer (`motion::compose`: no depth, a flow target outside the image or on a depth
+/// edge), the pixels whose flow fails the forward-backward check of section 4.2
+/// (occluded in frame t+1, or the flow is wrong there): their flow target is another
+/// surface, and eq. 3 would report the distance to it as motion. `occlusion` is that
+/// check when the refinement already made it (same flows, same threshold), else it is
+/// made here with `consistency_threshold_px`.
+fn compose(
+    inputs: &PairInputs,
+    cam1_from_cam0: &Se3,
+    occlusion: Option<&Mask>,
+    consistency_threshold_px: f32,
+) -> Result<MotionFields, PairError> {
+    let mut motion = motion::compose(
         &inputs.frame0.intrinsics,
         &inputs.frame0.depth_m,
         &inputs.frame1.depth_m,
         inputs.forward_flow,
         cam1_from_cam0,
     )
-    .map_err(|e| PairError::Inputs(e.to_string()))
+    .map_err(|e| PairError::Inputs(e.to_string()))?;
+    let computed;
+    let occlusion = match occlusion {
+        Some(m) => m,
+        None => {
+            computed = occlusion_mask(
+                inputs.forward_flow,
+                inputs.backward_flow,
+                consistency_threshold_px,
+            );
+            &computed
+        }
+    };
+    unknown_where_occluded(&mut motion.scene_flow_m, occlusion)?;
+    Ok(motion)
+}
+
+/// Sets the scene flow to NaN at every pixel `occlusion` marks (non-zero).
+fn unknown_where_occluded(
+    scene_flow_m: &mut motion::SceneFlowField,
+    occlusion: &Mask,
+) -> Result<(), PairError> {
+    if (occlusion.width, occlusion.height) != (scene_flow_m.width, scene_flow_m.height) {
+        return Err(PairError::Inputs(format!(
+            "the occlusion map is {}×{}, the scene flow {}×{}",
+            occlusion.width, occlusion.height, scene_flow_m.width, scene_flow_m.height
+        )));
+    }
+    for (sf, &o) in scene_flow_m.data.iter_mut().zip(&occlusion.data) {
+        if o != 0 {
+            *sf = [f32::NAN; 3];
+        }
+    }
+    Ok(())
 }
 
 /// How [`verify_rigidity`] decides a pixel.
@@ -649,6 +705,20 @@ pub fn rigid_ratio(rigidity: &Mask) -> f64 {
 mod tests {
     use super::*;
     use crate::frame::Plane;
+
+    #[test]
+    fn occluded_pixels_have_no_scene_flow() {
+        // Section 4.2's forward-backward check says where the flow target is another
+        // surface: the scene flow there is unknown (NaN), elsewhere it is kept; a map of
+        // another size is an input error.
+        let mut sf = Plane::filled(3, 1, [0.1f32, 0.0, 0.0]);
+        let occ = Mask::from_vec(3, 1, vec![0, 255, 0]).unwrap();
+        unknown_where_occluded(&mut sf, &occ).unwrap();
+        assert!(sf.data[1].iter().all(|c| c.is_nan()));
+        assert_eq!(sf.data[0], [0.1, 0.0, 0.0]);
+        assert_eq!(sf.data[2], [0.1, 0.0, 0.0]);
+        assert!(unknown_where_occluded(&mut sf, &Mask::filled(2, 1, 0)).is_err());
+    }
 
     /// The first pair of a small synthetic `mid` sequence (96 × 72, seed 3): its steps
     /// (ground truth) and its two frames.
