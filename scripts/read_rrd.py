@@ -9,6 +9,10 @@ prints one JSON document on stdout:
       "rerun_sdk": "0.36.3",
       "recordings": [{"application_id": ..., "recording_id": ...}],
       "blueprints": <number of blueprint stores>,
+      "blueprint": {                   # the last blueprint store
+        "views": [{"class": "3D", "name": ..., "origin": ..., "contents": [...]}, ...],
+        "time_panel": {"TimePanelBlueprint:timeline": ..., ...}
+      },
       "entities": {
         "/world/camera": {
           "static": [<row>, ...],      # rows logged without a time
@@ -20,7 +24,8 @@ prints one JSON document on stdout:
 Each row has "frame" and "log_time" (ints, or null) and one entry per component column
 ("Archetype:field") present in that row, summarised so that a test can compare it with
 the MCAP it came from: scalars as floats (NaN as null), segmentation images as a class histogram,
-point/arrow batches as counts (and class histograms), pinhole matrices, translations and
+point/arrow batches as counts (and class histograms; arrows with their longest and
+median length in metres, line strips with their point count), pinhole matrices, translations and
 quaternions as float lists, image formats as {width, height, ...}, media types as text.
 
 Usage: read_rrd.py RECORDING.rrd
@@ -60,6 +65,17 @@ def summarise(name, value):
     if name.endswith(":class_ids"):
         ids = items.to_numpy(zero_copy_only=False).tolist()
         return {"n": len(ids), "classes": {str(k): v for k, v in sorted(Counter(ids).items())}}
+    if name == "Arrows3D:vectors":
+        v = np.asarray(items.to_pylist(), dtype=np.float64).reshape(-1, 3)
+        lengths = np.linalg.norm(v, axis=1)
+        return {
+            "n": int(len(lengths)),
+            "max_m": float(lengths.max()) if lengths.size else None,
+            "median_m": float(np.median(lengths)) if lengths.size else None,
+        }
+    if name == "LineStrips3D:strips":
+        strips = items.to_pylist()
+        return {"n": len(strips), "points": [len(s) for s in strips]}
     if name == "Scalars:scalars":
         return [float(x) for x in items.to_pylist()]
     if name.endswith(":format"):
@@ -94,6 +110,33 @@ def finite_or_none(value):
     return value
 
 
+def blueprint_summary(reader):
+    """The views (class, name, origin, contents query) and the time panel of the last
+    blueprint store, as the viewer would read them."""
+    stores = reader.blueprints()
+    if not stores:
+        return None
+    views, contents, time_panel = {}, {}, {}
+    for chunk in reader.stream(store=stores[-1]):
+        batch = chunk.to_record_batch()
+        cols = {n: batch.column(n).to_pylist() for n in batch.schema.names if ":" in n}
+        last = {n: v[-1] for n, v in cols.items() if v}
+        path = chunk.entity_path
+        if path.startswith("/view/") and path.endswith("/ViewContents"):
+            contents[path[: -len("/ViewContents")]] = last.get("ViewContents:query")
+        elif path.startswith("/view/") and "ViewBlueprint:class_identifier" in last:
+            views[path] = {
+                "class": last["ViewBlueprint:class_identifier"],
+                "name": last.get("ViewBlueprint:display_name"),
+                "origin": last.get("ViewBlueprint:space_origin"),
+            }
+        elif path == "/time_panel":
+            time_panel.update(last)
+    for path, view in views.items():
+        view["contents"] = contents.get(path)
+    return {"views": sorted(views.values(), key=lambda v: (v["class"], v["name"] or "")), "time_panel": time_panel}
+
+
 def main():
     if len(sys.argv) != 2:
         sys.exit(__doc__)
@@ -126,6 +169,7 @@ def main():
             {"application_id": s.application_id, "recording_id": s.recording_id} for s in reader.recordings()
         ],
         "blueprints": len(reader.blueprints()),
+        "blueprint": blueprint_summary(reader),
         "entities": entities,
     }
     json.dump(finite_or_none(out), sys.stdout, indent=1, sort_keys=True, allow_nan=False)

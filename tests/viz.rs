@@ -492,3 +492,124 @@ fn view_names_what_is_wrong() {
         "{stderr}"
     );
 }
+
+/// `process --rrd` at the default recording settings, opened as a new user would (issue
+/// 25): the default 3D view does not back-project the depth (it would bury the rigidity
+/// colours) and shows the colour image in the frustum; the recording opens paused on the
+/// first pair; the camera's trajectory grows by one position a pair; the stage-ms tab
+/// has every stage's time for every pair; and no drawn scene-flow arrow is a streak
+/// across a depth edge or onto an occluded point. Exact flows on a `high` scene at
+/// 320×240, whose objects move at most ~0.25 m a frame: before the unknown-motion rule,
+/// arrows up to 4 m were drawn on this scene.
+#[test]
+fn process_rrd_shows_the_truth_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("x.mcap");
+    let output = dir.path().join("out.mcap");
+    let rrd = dir.path().join("r.rrd");
+    synth_ok(&input, ("high", "3", "7"), ("320", "240"), &[]);
+    process_ok(
+        &input,
+        &output,
+        &[
+            "--flow",
+            "gt",
+            "--rigidity",
+            "gt",
+            "--rrd",
+            rrd.to_str().unwrap(),
+        ],
+    );
+    let rec = read_rrd(&rrd);
+    let pairs = 6;
+
+    // The 3D view: everything under /world but the images other than colour.
+    let bp = &rec["blueprint"];
+    let views = bp["views"].as_array().unwrap();
+    let world = views
+        .iter()
+        .find(|v| v["class"][0] == "3D")
+        .expect("a 3D view");
+    assert_eq!(world["origin"][0], "/world");
+    let contents: Vec<&str> = world["contents"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|q| q.as_str().unwrap())
+        .collect();
+    assert!(contents.contains(&"+ $origin/**"), "{contents:?}");
+    for hidden in [
+        "depth",
+        "rigidity",
+        "optical_flow",
+        "ego_flow",
+        "projected_scene_flow",
+    ] {
+        let q = format!("- world/camera/image/{hidden}");
+        assert!(contents.contains(&q.as_str()), "{q} not in {contents:?}");
+    }
+    assert!(
+        !contents.iter().any(|q| q.contains("image/color")),
+        "the colour image stays in the frustum: {contents:?}"
+    );
+    // Still viewable in 2D.
+    assert!(views
+        .iter()
+        .any(|v| v["class"][0] == "2D" && v["origin"][0] == "/world/camera/image/depth"));
+    // Paused (PlayState::Paused = 1) on the frame timeline: opens on the first pair.
+    assert_eq!(bp["time_panel"]["TimePanelBlueprint:play_state"][0], 1);
+    assert_eq!(bp["time_panel"]["TimePanelBlueprint:timeline"][0], "frame");
+
+    // The trajectory: one strip, one more camera position each pair.
+    let traj = entity(&rec, "/world/trajectory")["rows"]
+        .as_array()
+        .unwrap();
+    assert_eq!(traj.len(), pairs);
+    for (k, row) in traj.iter().enumerate() {
+        assert_eq!(row["frame"], k as u64);
+        let strips = &row["LineStrips3D:strips"];
+        assert_eq!(strips["n"], 1);
+        assert_eq!(strips["points"][0], k as u64 + 1, "pair {k}");
+    }
+
+    // Per-stage milliseconds, every pair, finite and positive.
+    for stage in [
+        "flow",
+        "rigidity",
+        "pose_compose",
+        "write",
+        "pair_interval",
+        "rrd",
+    ] {
+        let rows = entity(&rec, &format!("/stats/ms/{stage}"))["rows"]
+            .as_array()
+            .unwrap();
+        assert_eq!(rows.len(), pairs, "stats/ms/{stage}");
+        for r in rows {
+            let ms = r["Scalars:scalars"][0].as_f64();
+            assert!(ms.is_some_and(|v| v >= 0.0), "stats/ms/{stage}: {r}");
+        }
+    }
+    let flow_ms: f64 = entity(&rec, "/stats/ms/flow")["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["Scalars:scalars"][0].as_f64().unwrap())
+        .sum();
+    assert!(flow_ms > 0.0, "the flow stage took some time");
+
+    // Arrows: drawn on every pair, none a streak.
+    let arrows = entity(&rec, "/world/scene_flow")["rows"]
+        .as_array()
+        .unwrap();
+    assert_eq!(arrows.len(), pairs);
+    for (k, a) in arrows.iter().enumerate() {
+        let v = &a["Arrows3D:vectors"];
+        assert!(
+            v["n"].as_u64().unwrap() > 0,
+            "pair {k}: moving points have arrows"
+        );
+        let max_m = v["max_m"].as_f64().unwrap();
+        assert!(max_m < 0.5, "pair {k}: an arrow of {max_m} m");
+    }
+}

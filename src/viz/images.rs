@@ -8,6 +8,8 @@
 //! so that their colours compare directly (optical = ego + projected scene flow); a
 //! pair's pictures are saturated at that magnitude. Unknown (NaN) flow is black.
 
+use std::borrow::Cow;
+
 use crate::camera::Intrinsics;
 use crate::flow::color_wheel::{flow_to_color, UNKNOWN_FLOW_THRESHOLD};
 use crate::frame::{ColorImage, FlowField, Mask, Plane};
@@ -39,10 +41,11 @@ pub fn scaled_intrinsics(k: &Intrinsics, scale: usize) -> Intrinsics {
 
 /// One sample per `scale`×`scale` block (the pixel at the block's centre, rounded down
 /// and right), for planes whose values must not be mixed (depth, masks, flows).
-pub fn subsample<T: Copy>(plane: &Plane<T>, scale: usize) -> Plane<T> {
+pub fn subsample<T: Copy>(plane: &Plane<T>, scale: usize) -> Cow<'_, Plane<T>> {
     let s = scale.max(1);
     if s == 1 || plane.is_empty() {
-        return plane.clone();
+        // Full size: the plane itself, no copy.
+        return Cow::Borrowed(plane);
     }
     let (w, h) = scaled_size(plane.width, plane.height, s);
     let mut data = Vec::with_capacity(w * h);
@@ -53,19 +56,19 @@ pub fn subsample<T: Copy>(plane: &Plane<T>, scale: usize) -> Plane<T> {
             data.push(*plane.at(sx, sy));
         }
     }
-    Plane {
+    Cow::Owned(Plane {
         width: w,
         height: h,
         data,
-    }
+    })
 }
 
 /// Box-filtered colour: each output pixel is the rounded mean of its `scale`×`scale`
 /// block (the part inside the image).
-pub fn downscale_color(img: &ColorImage, scale: usize) -> ColorImage {
+pub fn downscale_color(img: &ColorImage, scale: usize) -> Cow<'_, ColorImage> {
     let s = scale.max(1);
     if s == 1 || img.is_empty() {
-        return img.clone();
+        return Cow::Borrowed(img);
     }
     let (w, h) = scaled_size(img.width, img.height, s);
     let mut data = Vec::with_capacity(w * h);
@@ -87,11 +90,11 @@ pub fn downscale_color(img: &ColorImage, scale: usize) -> ColorImage {
             data.push(sum.map(|v| ((v + n / 2) / n) as u8));
         }
     }
-    Plane {
+    Cow::Owned(Plane {
         width: w,
         height: h,
         data,
-    }
+    })
 }
 
 /// The rigidity mask (255 rigid, 0 moving; threshold [`crate::refine::is_rigid`]) as
@@ -114,23 +117,25 @@ pub fn rigidity_classes(mask: &Mask) -> Plane<u8> {
     }
 }
 
-fn known_magnitude(f: &[f32; 2]) -> Option<f32> {
-    (f[0].is_finite()
-        && f[1].is_finite()
-        && f[0].abs() <= UNKNOWN_FLOW_THRESHOLD
-        && f[1].abs() <= UNKNOWN_FLOW_THRESHOLD)
-        .then(|| f[0].hypot(f[1]))
+/// A vector the colour wheel draws (finite, not Middlebury's "unknown" marker).
+#[inline]
+fn is_known(f: &[f32; 2]) -> bool {
+    // `!(a > t)` is false for NaN too, so this also rejects NaN and infinities.
+    f[0].abs() <= UNKNOWN_FLOW_THRESHOLD && f[1].abs() <= UNKNOWN_FLOW_THRESHOLD
 }
 
 /// The shared colour-wheel scale of a pair's flows: the largest known magnitude among
-/// them, pixels (1 when every vector is zero or unknown).
+/// them, pixels (1 when every vector is zero or unknown). Compares squared magnitudes
+/// and takes one square root (this runs over every pixel of three flows a pair).
 pub fn flow_scale(flows: &[&FlowField]) -> f32 {
-    let m = flows
+    let m2 = flows
         .iter()
         .flat_map(|f| f.data.iter())
-        .filter_map(known_magnitude)
-        .fold(0.0f32, f32::max);
-    if m > 0.0 {
+        .filter(|f| is_known(f))
+        .map(|f| f64::from(f[0]).powi(2) + f64::from(f[1]).powi(2))
+        .fold(0.0f64, f64::max);
+    let m = m2.sqrt() as f32;
+    if m > 0.0 && m.is_finite() {
         m
     } else {
         1.0
@@ -197,8 +202,9 @@ impl FlowColorTable {
         }
     }
 
+    #[inline]
     fn color(&self, f: &[f32; 2], inv_max: f32) -> [u8; 3] {
-        if known_magnitude(f).is_none() {
+        if !is_known(f) {
             return [0, 0, 0];
         }
         let (mut x, mut y) = (f[0] * inv_max, f[1] * inv_max);
@@ -209,8 +215,9 @@ impl FlowColorTable {
                 y *= 1.9 / r;
             }
         }
-        let ix = ((x + RANGE) * CELLS_PER_UNIT).round() as usize;
-        let iy = ((y + RANGE) * CELLS_PER_UNIT).round() as usize;
+        // Both are ≥ 0 here (|x|, |y| ≤ 1.9 < RANGE): + 0.5 and truncation round.
+        let ix = ((x + RANGE) * CELLS_PER_UNIT + 0.5) as usize;
+        let iy = ((y + RANGE) * CELLS_PER_UNIT + 0.5) as usize;
         self.colors[iy.min(SIDE - 1) * SIDE + ix.min(SIDE - 1)]
     }
 
@@ -229,9 +236,9 @@ impl FlowColorTable {
     }
 }
 
-/// The RGB bytes of a colour image, row-major.
+/// The RGB bytes of a colour image, row-major (one copy).
 pub fn rgb_bytes(img: &ColorImage) -> Vec<u8> {
-    img.data.iter().flatten().copied().collect()
+    img.data.as_flattened().to_vec()
 }
 
 /// JPEG of a colour image at `quality` (1-100).
@@ -325,7 +332,8 @@ mod tests {
         let s = subsample(&p, 2);
         assert_eq!((s.width, s.height), (2, 1));
         assert_eq!(s.data, vec![6, 8]);
-        assert_eq!(subsample(&p, 1), p);
+        // At full size the plane itself is used, not a copy.
+        assert!(matches!(subsample(&p, 1), Cow::Borrowed(b) if std::ptr::eq(b, &p)));
         assert_eq!(scaled_size(3, 2, 8), (1, 1));
     }
 

@@ -7,14 +7,20 @@
 //! | entity | archetype | content |
 //! | --- | --- | --- |
 //! | `world/camera` | `Transform3D` | `world_from_cam(t)`: the camera motions C1 of the paper (eq. 1) composed, world = frame 0's camera |
+//! | `world/trajectory` | `LineStrips3D` | every camera position so far, one strip |
 //! | `world/camera/image` | `Pinhole` | the intrinsics (at the logged image size), RDF |
 //! | `world/camera/image/color` | `Image` / `EncodedImage` | frame t's colour |
 //! | `world/camera/image/depth` | `DepthImage` | frame t's depth, metres (meter 1.0, 0 = invalid) |
 //! | `world/camera/image/rigidity` | `SegmentationImage` | class 1 "moving", 2 "rigid" |
 //! | `world/camera/image/{optical_flow,ego_flow,projected_scene_flow}` | `Image` | Middlebury colour wheel, one scale per pair (eqs. 4-5) |
 //! | `world/points` | `Points3D` | frame t's pixels back-projected into the world, classed by rigidity |
-//! | `world/scene_flow` | `Arrows3D` | the 3D scene flow (eq. 3) of moving points, in the world |
-//! | `stats/*` | `Scalars` | inliers, rigid ratio, residual, points used, per-stage milliseconds |
+//! | `world/scene_flow` | `Arrows3D` | the 3D scene flow (eq. 3) of moving points where it is known, in the world |
+//! | `stats/*` | `Scalars` | inliers, rigid ratio, residual, points used |
+//! | `stats/ms/*` | `Scalars` | per pair: `flow`, `rigidity`, `pose_compose` (the stages' times, carried by the pair), `write`, `pair_interval` (the sink's), `rrd` (the recording's own) |
+//!
+//! The default 3D view leaves out the images under the pinhole other than the colour
+//! (`paths::HIDDEN_IN_3D`): Rerun back-projects a `DepthImage` under a pinhole into a
+//! cloud coloured by depth, which buried the rigidity-coloured points.
 //!
 //! Two timelines: `frame` (the pair index, or the frame index for `synth`) and `log_time`
 //! (frame t's header stamp, as a timestamp; the same name and value as Rerun's MCAP loader

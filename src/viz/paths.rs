@@ -6,6 +6,8 @@
 pub const WORLD: &str = "world";
 /// The camera: `Transform3D` world_from_cam(t).
 pub const CAMERA: &str = "world/camera";
+/// The camera's positions so far: `LineStrips3D` (one strip).
+pub const TRAJECTORY: &str = "world/trajectory";
 /// The image plane: `Pinhole`.
 pub const IMAGE: &str = "world/camera/image";
 /// Frame t's colour.
@@ -31,6 +33,19 @@ pub const SCENE_FLOW: &str = "world/scene_flow";
 pub const STATS: &str = "stats";
 /// Per-stage wall-clock milliseconds: `stats/ms/<stage>`.
 pub const STATS_MS: &str = "stats/ms";
+
+/// The images under the pinhole that the 3D view leaves out, so that its frustum shows
+/// the colour image and nothing hides the rigidity-coloured points: a `DepthImage` under
+/// a pinhole is drawn in 3D as a cloud coloured by depth, and every image under it would
+/// be stacked in the image plane. Each still has its 2D view.
+pub const HIDDEN_IN_3D: [&str; 6] = [
+    DEPTH,
+    RIGIDITY,
+    OPTICAL_FLOW,
+    EGO_FLOW,
+    PROJECTED_SCENE_FLOW,
+    OCCLUSION,
+];
 
 /// The per-pair image entities, in blueprint order.
 pub const PAIR_IMAGES: [&str; 6] = [

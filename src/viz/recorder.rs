@@ -4,7 +4,7 @@
 //! an `.rrd`.
 
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rerun::{RecordingStream, RecordingStreamBuilder};
 
@@ -16,6 +16,10 @@ use super::{paths, VizArgs, VizError};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, FlowField, Mask, Plane, RgbdFrame};
 use crate::pipeline::pair::{rigid_ratio, PairResult};
+use crate::pipeline::wire::StageMs;
+
+/// The colour of the camera's trajectory line (neither class colour: it is no point).
+const TRAJECTORY_RGB: [u8; 3] = [250, 200, 40];
 
 /// How long `finish` waits for a viewer to take the last data.
 const GRPC_FLUSH_TIMEOUT: Duration = Duration::from_secs(60);
@@ -36,13 +40,17 @@ pub struct PairView<'a> {
     pub optical_flow: &'a FlowField,
     /// The pair's camera motion, motion fields, rigidity and statistics.
     pub result: &'a PairResult,
-    /// Wall-clock milliseconds per stage (`stats/ms/<stage>`); empty when unknown.
+    /// The pipeline stages' wall-clock milliseconds on this pair (`stats/ms/flow`,
+    /// `rigidity`, `pose_compose`), as they travelled with the pair; `None` when unknown.
+    pub pipeline_ms: Option<StageMs>,
+    /// Further wall-clock milliseconds (`stats/ms/<name>`, e.g. the sink's `write` and
+    /// `pair_interval`); empty when unknown.
     pub stage_ms: &'a [(&'a str, f64)],
 }
 
 impl<'a> PairView<'a> {
-    /// The view of a pair as the graph's sink has it: the stage result, frame t when it
-    /// was kept for the recording, and wall-clock stage figures.
+    /// The view of a pair as the graph's sink has it: the stage result (with the stages'
+    /// times), frame t when it was kept for the recording, and the sink's own figures.
     pub fn from_pair_msg(
         msg: &'a crate::pipeline::wire::PairMsg,
         frame0: Option<&'a RgbdFrame>,
@@ -55,6 +63,7 @@ impl<'a> PairView<'a> {
             frame0,
             optical_flow: &msg.optical_flow,
             result: &msg.result,
+            pipeline_ms: Some(msg.stage_ms),
             stage_ms,
         }
     }
@@ -75,6 +84,7 @@ impl<'a> PairView<'a> {
             frame0: Some(frame0),
             optical_flow,
             result,
+            pipeline_ms: None,
             stage_ms,
         }
     }
@@ -117,6 +127,8 @@ pub struct Recorder {
     jpeg_quality: Option<u8>,
     points_stride: usize,
     trajectory: CameraTrajectory,
+    /// The camera positions logged so far (`world/trajectory`), metres in the world.
+    trajectory_positions: Vec<[f32; 3]>,
     /// The first ground-truth pose (`log_frame`), the world of a `synth` recording.
     first_world_from_camera: Option<Se3>,
     /// The pinhole last logged: intrinsics at full size and the full size.
@@ -193,6 +205,7 @@ impl Recorder {
             jpeg_quality: args.viz_jpeg,
             points_stride: args.viz_points_stride.max(1) as usize,
             trajectory: CameraTrajectory::new(),
+            trajectory_positions: Vec::new(),
             first_world_from_camera: None,
             pinhole: None,
             flow_colors: images::FlowColorTable::new(),
@@ -238,9 +251,11 @@ impl Recorder {
             .map_err(log_err(&entity))
     }
 
-    /// Logs one pair: the camera pose and pinhole, frame t's colour and depth, rigidity,
-    /// the three flows, the point cloud, the scene-flow arrows and the statistics.
+    /// Logs one pair: the camera pose, trajectory and pinhole, frame t's colour and depth,
+    /// rigidity, the three flows, the point cloud, the scene-flow arrows and the
+    /// statistics, with the stages' milliseconds and the recording's own (`stats/ms/rrd`).
     pub fn log_pair(&mut self, pair: &PairView) -> Result<(), VizError> {
+        let started = Instant::now();
         let r = pair.result;
         let size = (pair.optical_flow.width, pair.optical_flow.height);
         check_pair_sizes(pair, size)?;
@@ -295,7 +310,16 @@ impl Recorder {
         self.log_scalar("iterations", r.iterations as f64)?;
         self.log_scalar("refined", if r.refined { 1.0 } else { 0.0 })?;
         self.log_scalar("flow_scale_px", f64::from(scale_px))?;
-        for (stage, ms) in pair.stage_ms {
+        let pipeline = pair.pipeline_ms.map(|m| {
+            [
+                ("flow", m.flow),
+                ("rigidity", m.rigidity),
+                ("pose_compose", m.pose_compose),
+            ]
+        });
+        let own = [("rrd", started.elapsed().as_secs_f64() * 1e3)];
+        let stages = pipeline.iter().flatten().chain(pair.stage_ms).chain(&own);
+        for (stage, ms) in stages {
             let entity = paths::stage_ms(stage);
             self.rec
                 .log(entity.as_str(), &rerun::Scalars::single(*ms))
@@ -356,7 +380,7 @@ impl Recorder {
                 )?;
             }
             if let Some(occ) = g.occlusion {
-                let small = images::subsample(occ, self.scale);
+                let small = images::subsample(occ, self.scale).into_owned();
                 let entity = paths::OCCLUSION;
                 self.rec
                     .log(
@@ -370,16 +394,33 @@ impl Recorder {
         Ok(())
     }
 
-    fn log_pose(&self, world_from_cam: &Se3) -> Result<(), VizError> {
+    /// The camera's pose at `world/camera` and the line of every camera position so far
+    /// at `world/trajectory`.
+    fn log_pose(&mut self, world_from_cam: &Se3) -> Result<(), VizError> {
         let t = world_from_cam.translation.vector;
         let q = world_from_cam.rotation.coords; // x, y, z, w
+        let position = [t.x as f32, t.y as f32, t.z as f32];
         let entity = paths::CAMERA;
         self.rec
             .log(
                 entity,
                 &rerun::Transform3D::from_translation_rotation(
-                    [t.x as f32, t.y as f32, t.z as f32],
+                    position,
                     rerun::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32]),
+                ),
+            )
+            .map_err(log_err(entity))?;
+        self.trajectory_positions.push(position);
+        let entity = paths::TRAJECTORY;
+        self.rec
+            .log(
+                entity,
+                &rerun::LineStrips3D::new([self.trajectory_positions.iter().copied()]).with_colors(
+                    [rerun::Color::from_rgb(
+                        TRAJECTORY_RGB[0],
+                        TRAJECTORY_RGB[1],
+                        TRAJECTORY_RGB[2],
+                    )],
                 ),
             )
             .map_err(log_err(entity))
@@ -410,6 +451,7 @@ impl Recorder {
             .log(
                 entity,
                 &rerun::DepthImage::from_data_type_and_bytes(
+                    // One copy, straight from the frame at full size.
                     bytemuck::cast_slice::<f32, u8>(&depth.data).to_vec(),
                     dims(depth.width, depth.height),
                     rerun::ChannelDatatype::F32,
