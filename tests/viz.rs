@@ -6,9 +6,8 @@
 mod common;
 use common::*;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-use std::sync::OnceLock;
 
 use rigidflow::camera::Se3;
 use rigidflow::log::aux::{AuxMessage, AuxReader};
@@ -17,63 +16,6 @@ use rigidflow::log::{topics, LogReader};
 use serde_json::Value;
 
 const PAIRS: usize = 3;
-
-/// The venv with rerun-sdk (created on first use; pip must reach PyPI the first time).
-fn rerun_python() -> &'static Path {
-    static PY: OnceLock<PathBuf> = OnceLock::new();
-    PY.get_or_init(|| {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let venv = root.join("target/rerun-venv");
-        let req = root.join("scripts/requirements-rerun.txt");
-        let stamp = venv.join(".rigidflow-requirements");
-        let python = venv.join("bin/python");
-        let wanted = std::fs::read(&req).expect("scripts/requirements-rerun.txt");
-        if !python.exists() || std::fs::read(&stamp).ok().as_ref() != Some(&wanted) {
-            let out = Command::new("python3")
-                .args(["-m", "venv"])
-                .arg(&venv)
-                .output()
-                .expect("python3 -m venv (is python3 installed?)");
-            assert!(
-                out.status.success(),
-                "could not create {}: {}",
-                venv.display(),
-                String::from_utf8_lossy(&out.stderr)
-            );
-            let out = Command::new(venv.join("bin/pip"))
-                .args(["install", "--quiet", "--disable-pip-version-check", "-r"])
-                .arg(&req)
-                .output()
-                .expect("run pip");
-            assert!(
-                out.status.success(),
-                "could not install rerun-sdk from {} into {} (the Rerun check needs PyPI the first time): {}",
-                req.display(),
-                venv.display(),
-                String::from_utf8_lossy(&out.stderr)
-            );
-            std::fs::write(&stamp, &wanted).expect("write the venv stamp");
-        }
-        python
-    })
-}
-
-/// scripts/read_rrd.py's JSON summary of a recording.
-fn read_rrd(rrd: &Path) -> Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/read_rrd.py");
-    let out = Command::new(rerun_python())
-        .arg(&script)
-        .arg(rrd)
-        .output()
-        .expect("run scripts/read_rrd.py");
-    assert!(
-        out.status.success(),
-        "read_rrd.py failed on {}:\n{}",
-        rrd.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("read_rrd.py prints JSON")
-}
 
 fn ok(args: &[&str]) -> Run {
     let run = rigidflow(args);

@@ -99,13 +99,15 @@ impl PairWriter {
         let frame_id = frame_id.as_str();
         let frame0 = match frame0 {
             Some(f) => Some(f),
-            None if self.needs_frames() => return Err(LogError::Write {
-                path: self.writer.path().to_path_buf(),
-                detail: format!(
+            None if self.needs_frames() => {
+                return Err(LogError::Write {
+                    path: self.writer.path().to_path_buf(),
+                    detail: format!(
                     "frame t of pair {} (stamp {t}) is not at hand for its point cloud and images",
                     msg.pair_index
                 ),
-            }),
+                })
+            }
             None => None,
         };
         for kind in self.outputs.kinds().to_vec() {
