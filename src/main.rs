@@ -52,7 +52,10 @@ fn main() -> ExitCode {
         Ok(Outcome::Complete) => ExitCode::SUCCESS,
         Ok(Outcome::DataLoss) => ExitCode::from(3),
         Err(e) => {
-            eprintln!("rigidflow: error: {e:#}");
+            // One write: stage processes of one run share stderr, and a message written
+            // piece by piece (stderr is unbuffered) interleaves with theirs.
+            let line = format!("rigidflow: error: {e:#}\n");
+            let _ = std::io::Write::write_all(&mut std::io::stderr().lock(), line.as_bytes());
             if e.chain().any(|c| c.is::<commands::Refused>()) {
                 ExitCode::from(2)
             } else {
