@@ -77,7 +77,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
             (stages, sources)
         }
     };
-    let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
+    let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz, "rigidflow")?;
     let mut provenance = super::process::planned_provenance(
         "live",
         p,
@@ -254,13 +254,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
             w.write(&pair, frame0.as_ref()).map_err(edge)?;
         }
         if let Some(rec) = recorder.as_mut() {
-            let latency = [("latency", latencies_ms.last().copied().unwrap_or(f64::NAN))];
-            rec.log_pair(&crate::viz::PairView::from_pair_msg(
-                &pair,
-                frame0.as_ref(),
-                &latency,
-            ))
-            .map_err(edge)?;
+            let latency = vec![("latency", latencies_ms.last().copied().unwrap_or(f64::NAN))];
+            rec.log_pair(pair, frame0, latency).map_err(edge)?;
         }
         Ok(())
     };

@@ -111,7 +111,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         Some(open_transport(pipeline.transport)?)
     };
 
-    let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
+    let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz, "rigidflow")?;
     let frame_id = color_frame_id(&log, &streams);
     let mut writer = PairWriter::new(
         LogWriter::create_dropping_cache(&output, args.compression)?,
@@ -181,19 +181,14 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         let frame0 = kept_frames.take(pair.stamp_ns);
         writer.write(&pair, frame0.as_ref()).map_err(edge)?;
         if let Some(rec) = recorder.as_mut() {
-            let ms = [
+            let ms = vec![
                 ("write", t.elapsed().as_secs_f64() * 1e3),
                 (
                     "pair_interval",
                     t.duration_since(last_pair_at).as_secs_f64() * 1e3,
                 ),
             ];
-            rec.log_pair(&crate::viz::PairView::from_pair_msg(
-                &pair,
-                frame0.as_ref(),
-                &ms,
-            ))
-            .map_err(edge)?;
+            rec.log_pair(pair, frame0, ms).map_err(edge)?;
         }
         last_pair_at = t;
         pairs_written += 1;

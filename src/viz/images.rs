@@ -126,15 +126,18 @@ fn is_known(f: &[f32; 2]) -> bool {
 
 /// The shared colour-wheel scale of a pair's flows: the largest known magnitude among
 /// them, pixels (1 when every vector is zero or unknown). Compares squared magnitudes
-/// and takes one square root (this runs over every pixel of three flows a pair).
+/// and takes one square root (this runs over every pixel of three flows a pair), in a
+/// branch-free loop the compiler vectorises.
 pub fn flow_scale(flows: &[&FlowField]) -> f32 {
-    let m2 = flows
-        .iter()
-        .flat_map(|f| f.data.iter())
-        .filter(|f| is_known(f))
-        .map(|f| f64::from(f[0]).powi(2) + f64::from(f[1]).powi(2))
-        .fold(0.0f64, f64::max);
-    let m = m2.sqrt() as f32;
+    let mut m2 = 0.0f32;
+    for f in flows {
+        for v in &f.data {
+            let known = is_known(v);
+            let s = v[0] * v[0] + v[1] * v[1];
+            m2 = m2.max(if known { s } else { 0.0 });
+        }
+    }
+    let m = m2.sqrt();
     if m > 0.0 && m.is_finite() {
         m
     } else {
@@ -160,9 +163,11 @@ pub struct FlowColorTable {
 
 /// Grid cells per unit of normalised flow; the table spans [-RANGE, RANGE]².
 const CELLS_PER_UNIT: f32 = 256.0;
-/// Beyond radius 1 the wheel depends on the direction only, so [-2, 2] suffices: longer
-/// vectors are shortened to radius 1.9 along their direction.
-const RANGE: f32 = 2.0;
+/// Beyond radius 1 the wheel depends on the direction only, so [-1.25, 1.25] suffices:
+/// longer vectors are shortened to radius [`LONGEST`] along their direction.
+const RANGE: f32 = 1.25;
+/// The radius longer vectors are shortened to (beyond the rim's rounding, inside RANGE).
+const LONGEST: f32 = 1.2;
 const SIDE: usize = (2.0 * RANGE * CELLS_PER_UNIT) as usize + 1;
 
 impl Default for FlowColorTable {
@@ -172,8 +177,16 @@ impl Default for FlowColorTable {
 }
 
 impl FlowColorTable {
-    /// Builds the table (about a million wheel evaluations, once).
+    /// The table of this process, built on first use (by the thread that first needs it,
+    /// e.g. the recording's, not the run's start).
+    pub fn shared() -> &'static FlowColorTable {
+        static TABLE: std::sync::OnceLock<FlowColorTable> = std::sync::OnceLock::new();
+        TABLE.get_or_init(FlowColorTable::new)
+    }
+
+    /// Builds the table (about 400 000 wheel evaluations, once, rows in parallel).
     pub fn new() -> Self {
+        use rayon::prelude::*;
         let grid: Vec<[f32; 2]> = (0..SIDE * SIDE)
             .map(|i| {
                 let (x, y) = (i % SIDE, i / SIDE);
@@ -192,14 +205,18 @@ impl FlowColorTable {
                 }
             })
             .collect();
-        let plane = Plane {
-            width: SIDE,
-            height: SIDE,
-            data: grid,
-        };
-        Self {
-            colors: flow_to_color(&plane, Some(1.0)).data,
-        }
+        let colors = grid
+            .par_chunks(SIDE)
+            .flat_map_iter(|row| {
+                let row = Plane {
+                    width: SIDE,
+                    height: 1,
+                    data: row.to_vec(),
+                };
+                flow_to_color(&row, Some(1.0)).data
+            })
+            .collect();
+        Self { colors }
     }
 
     #[inline]
@@ -208,14 +225,14 @@ impl FlowColorTable {
             return [0, 0, 0];
         }
         let (mut x, mut y) = (f[0] * inv_max, f[1] * inv_max);
-        if x.abs() > 1.9 || y.abs() > 1.9 {
+        if x.abs() > LONGEST || y.abs() > LONGEST {
             let r = x.hypot(y);
-            if r > 1.9 {
-                x *= 1.9 / r;
-                y *= 1.9 / r;
+            if r > LONGEST {
+                x *= LONGEST / r;
+                y *= LONGEST / r;
             }
         }
-        // Both are ≥ 0 here (|x|, |y| ≤ 1.9 < RANGE): + 0.5 and truncation round.
+        // Both are ≥ 0 here (|x|, |y| ≤ LONGEST < RANGE): + 0.5 and truncation round.
         let ix = ((x + RANGE) * CELLS_PER_UNIT + 0.5) as usize;
         let iy = ((y + RANGE) * CELLS_PER_UNIT + 0.5) as usize;
         self.colors[iy.min(SIDE - 1) * SIDE + ix.min(SIDE - 1)]
@@ -228,12 +245,22 @@ impl FlowColorTable {
         } else {
             1.0
         };
+        // One pass into a buffer sized up front.
+        let mut data = vec![[0u8; 3]; flow.data.len()];
+        for (out, f) in data.iter_mut().zip(&flow.data) {
+            *out = self.color(f, inv_max);
+        }
         Plane {
             width: flow.width,
             height: flow.height,
-            data: flow.data.iter().map(|f| self.color(f, inv_max)).collect(),
+            data,
         }
     }
+}
+
+/// The RGB bytes of an owned colour image, row-major, in its own allocation (no copy).
+pub fn into_rgb_bytes(img: ColorImage) -> Vec<u8> {
+    bytemuck::allocation::cast_vec(img.data)
 }
 
 /// The RGB bytes of a colour image, row-major (one copy).

@@ -28,6 +28,7 @@
 //! wall-clock `log_time` is switched off so it cannot clash. Wall-clock timings go only
 //! here (`stats/ms/*`), never into the deterministic MCAP output.
 
+pub mod background;
 pub mod blueprint;
 pub mod cloud;
 pub mod images;
@@ -37,6 +38,7 @@ pub mod trajectory;
 
 use std::path::PathBuf;
 
+pub use background::BackgroundRecorder;
 pub use recorder::{GroundTruthView, PairView, Recorder};
 pub use trajectory::CameraTrajectory;
 

@@ -3,6 +3,7 @@
 //! `viz/mod.rs`. The only I/O of `viz/`: the SDK's sink, and the rename that completes
 //! an `.rrd`.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -19,6 +20,9 @@ use crate::pipeline::pair::{rigid_ratio, PairResult};
 use crate::pipeline::wire::StageMs;
 
 /// The colour of the camera's trajectory line (neither class colour: it is no point).
+/// Most positions the trajectory strip holds (older ones are thinned beyond it).
+const TRAJECTORY_POINTS: usize = 2048;
+
 const TRAJECTORY_RGB: [u8; 3] = [250, 200, 40];
 
 /// How long `finish` waits for a viewer to take the last data.
@@ -133,8 +137,6 @@ pub struct Recorder {
     first_world_from_camera: Option<Se3>,
     /// The pinhole last logged: intrinsics at full size and the full size.
     pinhole: Option<(Intrinsics, (usize, usize))>,
-    /// The colour wheel as a look-up table (built once).
-    flow_colors: images::FlowColorTable,
 }
 
 fn log_err(entity: &str) -> impl FnOnce(rerun::RecordingStreamError) -> VizError + '_ {
@@ -208,7 +210,6 @@ impl Recorder {
             trajectory_positions: Vec::new(),
             first_world_from_camera: None,
             pinhole: None,
-            flow_colors: images::FlowColorTable::new(),
         };
         recorder.log_static_context()?;
         Ok(Some(recorder))
@@ -301,7 +302,8 @@ impl Recorder {
         let scale_px = images::flow_scale(&flows.map(|(_, f)| f));
         for (entity, flow) in flows {
             let small = images::subsample(flow, self.scale);
-            self.log_rgb(entity, &self.flow_colors.picture(&small, scale_px))?;
+            let picture = images::FlowColorTable::shared().picture(&small, scale_px);
+            self.log_rgb(entity, Cow::Owned(picture))?;
         }
         self.log_scalar("inliers", r.inliers as f64)?;
         self.log_scalar("points_used", r.points_used as f64)?;
@@ -376,7 +378,7 @@ impl Recorder {
                 let small = images::subsample(flow, self.scale);
                 self.log_rgb(
                     paths::OPTICAL_FLOW,
-                    &self.flow_colors.picture(&small, scale_px),
+                    Cow::Owned(images::FlowColorTable::shared().picture(&small, scale_px)),
                 )?;
             }
             if let Some(occ) = g.occlusion {
@@ -411,6 +413,16 @@ impl Recorder {
             )
             .map_err(log_err(entity))?;
         self.trajectory_positions.push(position);
+        if self.trajectory_positions.len() > TRAJECTORY_POINTS {
+            // The strip is logged whole each pair: keep it bounded on long runs by
+            // dropping every second position (the newest stays).
+            let last = self.trajectory_positions.len() - 1;
+            let mut i = 0;
+            self.trajectory_positions.retain(|_| {
+                i += 1;
+                (i - 1) % 2 == 0 || i - 1 == last
+            });
+        }
         let entity = paths::TRAJECTORY;
         self.rec
             .log(
@@ -443,7 +455,7 @@ impl Recorder {
         }
         self.log_rgb(
             paths::COLOR,
-            &images::downscale_color(&frame.color, self.scale),
+            images::downscale_color(&frame.color, self.scale),
         )?;
         let depth = images::subsample(&frame.depth_m, self.scale);
         let entity = paths::DEPTH;
@@ -484,10 +496,12 @@ impl Recorder {
     }
 
     /// An RGB picture, raw or (with `--viz-jpeg`) as JPEG.
-    fn log_rgb(&self, entity: &str, img: &ColorImage) -> Result<(), VizError> {
+    /// Logs a colour image, raw or as JPEG; an owned image's pixels go to Rerun as they
+    /// are (no copy).
+    fn log_rgb(&self, entity: &str, img: Cow<'_, ColorImage>) -> Result<(), VizError> {
         match self.jpeg_quality {
             Some(q) => {
-                let bytes = images::encode_jpeg(img, q).map_err(|detail| VizError::Log {
+                let bytes = images::encode_jpeg(&img, q).map_err(|detail| VizError::Log {
                     entity: entity.to_string(),
                     detail: format!("JPEG encoding: {detail}"),
                 })?;
@@ -497,10 +511,14 @@ impl Recorder {
                         .with_media_type(rerun::MediaType::jpeg()),
                 )
             }
-            None => self.rec.log(
-                entity,
-                &rerun::Image::from_rgb24(images::rgb_bytes(img), dims(img.width, img.height)),
-            ),
+            None => {
+                let size = dims(img.width, img.height);
+                let bytes = match img {
+                    Cow::Owned(img) => images::into_rgb_bytes(img),
+                    Cow::Borrowed(img) => images::rgb_bytes(img),
+                };
+                self.rec.log(entity, &rerun::Image::from_rgb24(bytes, size))
+            }
         }
         .map_err(log_err(entity))
     }

@@ -1,0 +1,152 @@
+//! The recording of a run's pairs on a thread of its own, at the lowest CPU priority, so
+//! that recording costs the run as little time as possible. The sink (which writes the
+//! output log) hands a pair over and goes on; the recording thread, and the threads Rerun
+//! starts from it (its batcher and file writer inherit the priority), work when the
+//! pipeline leaves a core idle (its stages wait on each other), rather than taking time
+//! from the stage on the critical path. At most [`QUEUE`] pairs wait (about 13 MB each at
+//! 640×480); a recording that falls further behind holds the sink back, so memory stays
+//! bounded, and at the end of the run it finishes what is queued.
+
+use std::sync::mpsc::{sync_channel, SyncSender};
+use std::thread::JoinHandle;
+
+use super::{PairView, Recorder, VizArgs, VizError};
+use crate::frame::RgbdFrame;
+use crate::pipeline::wire::PairMsg;
+
+/// Pairs that may wait for the recording thread.
+pub const QUEUE: usize = 8;
+
+/// One pair for the recording: the result, frame t (when kept), the sink's own timings.
+type Job = (PairMsg, Option<RgbdFrame>, Vec<(&'static str, f64)>);
+
+/// A [`Recorder`] fed from another thread.
+pub struct BackgroundRecorder {
+    jobs: Option<SyncSender<Job>>,
+    thread: Option<JoinHandle<Result<Recorder, VizError>>>,
+}
+
+/// Lowers the calling thread's CPU priority to the least (nice 19). Threads it starts
+/// inherit it. Best effort: where it is refused the recording only competes as before.
+fn lowest_priority() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: setpriority on the calling thread's own id (Linux's nice is per thread)
+    // changes only its scheduling weight; a refusal is reported by the return value.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 19);
+    }
+}
+
+impl BackgroundRecorder {
+    /// Opens the recording that `args` ask for (none: `Ok(None)`) on its own thread and
+    /// returns once it is open, or with the reason it could not be opened.
+    pub fn start(args: &VizArgs, app_id: &'static str) -> Result<Option<Self>, VizError> {
+        if !args.wants_recording() {
+            return Ok(None);
+        }
+        let args = args.clone();
+        let (opened_tx, opened) = sync_channel::<Result<(), VizError>>(1);
+        let (jobs, queue) = sync_channel::<Job>(QUEUE);
+        let thread = std::thread::Builder::new()
+            .name("rigidflow-rrd".into())
+            .spawn(move || {
+                lowest_priority();
+                let mut recorder = match Recorder::from_args(&args, app_id) {
+                    Ok(Some(r)) => r,
+                    Ok(None) => return Err(stopped()),
+                    Err(e) => {
+                        let _ = opened_tx.send(Err(e));
+                        return Err(stopped());
+                    }
+                };
+                let _ = opened_tx.send(Ok(()));
+                for (pair, frame0, ms) in queue {
+                    let view = PairView::from_pair_msg(&pair, frame0.as_ref(), &ms);
+                    if let Err(e) = recorder.log_pair(&view) {
+                        recorder.abandon();
+                        return Err(e);
+                    }
+                }
+                Ok(recorder)
+            })
+            .map_err(|e| VizError::Sink {
+                sink: "the recording thread".into(),
+                detail: e.to_string(),
+            })?;
+        let mut me = Self {
+            jobs: Some(jobs),
+            thread: Some(thread),
+        };
+        match opened.recv() {
+            Ok(Ok(())) => Ok(Some(me)),
+            Ok(Err(e)) => {
+                me.jobs = None;
+                let _ = me.join();
+                Err(e)
+            }
+            Err(_) => {
+                me.jobs = None;
+                Err(me.join().err().unwrap_or_else(stopped))
+            }
+        }
+    }
+
+    /// Hands a pair to the recording; fails with the recording's own error once it has
+    /// failed.
+    pub fn log_pair(
+        &mut self,
+        pair: PairMsg,
+        frame0: Option<RgbdFrame>,
+        stage_ms: Vec<(&'static str, f64)>,
+    ) -> Result<(), VizError> {
+        let sent = self
+            .jobs
+            .as_ref()
+            .is_some_and(|jobs| jobs.send((pair, frame0, stage_ms)).is_ok());
+        if sent {
+            return Ok(());
+        }
+        // The thread has stopped: its error says why.
+        self.jobs = None;
+        match self.join() {
+            Err(e) => Err(e),
+            Ok(rec) => {
+                rec.abandon();
+                Err(stopped())
+            }
+        }
+    }
+
+    fn join(&mut self) -> Result<Recorder, VizError> {
+        match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(result)) => result,
+            Some(Err(_)) => Err(VizError::Sink {
+                sink: "the recording thread".into(),
+                detail: "it panicked".into(),
+            }),
+            None => Err(stopped()),
+        }
+    }
+
+    /// Waits for the pairs handed over and finishes the recording.
+    pub fn finish(mut self) -> Result<(), VizError> {
+        self.jobs = None;
+        self.join()?.finish()
+    }
+
+    /// Gives up on the recording (for `--rrd`, the partial file is removed).
+    pub fn abandon(mut self) {
+        self.jobs = None;
+        if let Ok(rec) = self.join() {
+            rec.abandon();
+        }
+    }
+}
+
+fn stopped() -> VizError {
+    VizError::Sink {
+        sink: "the recording thread".into(),
+        detail: "it stopped before the run ended".into(),
+    }
+}
