@@ -19,7 +19,6 @@ use crate::log::{ros, schema, topics, LogError, LogWriter};
 use crate::pipeline::pair::rigid_ratio;
 use crate::pipeline::wire::PairMsg;
 pub use provenance::Provenance;
-use renderings::FlowPictures;
 pub use selection::{OutputKind, OutputSet};
 use trajectory::FramePoses;
 
@@ -45,7 +44,6 @@ pub struct PairWriter {
     point_stride: Option<usize>,
     sources: Sources<'static>,
     poses: FramePoses,
-    pictures: Option<FlowPictures>,
     provenance: Provenance,
 }
 
@@ -60,14 +58,6 @@ impl PairWriter {
         sources: Sources<'static>,
         provenance: Provenance,
     ) -> Self {
-        let pictures = [
-            OutputKind::OpticalFlowImage,
-            OutputKind::EgoFlowImage,
-            OutputKind::ProjectedSceneFlowImage,
-        ]
-        .iter()
-        .any(|&k| outputs.has(k))
-        .then(FlowPictures::new);
         Self {
             writer,
             outputs,
@@ -75,7 +65,6 @@ impl PairWriter {
             point_stride,
             sources,
             poses: FramePoses::default(),
-            pictures,
             provenance,
         }
     }
@@ -146,7 +135,11 @@ impl PairWriter {
                             &pair.rigidity,
                             &pair.motion.scene_flow_m,
                             stride,
-                        );
+                        )
+                        .map_err(|detail| LogError::Write {
+                            path: w.path().to_path_buf(),
+                            detail: format!("{topic}, pair {}: {detail}", msg.pair_index),
+                        })?;
                         w.write(topic, schema::POINT_CLOUD2, t, &cloud)?;
                     }
                 }
@@ -160,9 +153,6 @@ impl PairWriter {
                 OutputKind::OpticalFlowImage
                 | OutputKind::EgoFlowImage
                 | OutputKind::ProjectedSceneFlowImage => {
-                    let Some(pictures) = &self.pictures else {
-                        continue;
-                    };
                     let m = &pair.motion;
                     let flow = match kind {
                         OutputKind::OpticalFlowImage => &msg.optical_flow,
@@ -174,7 +164,7 @@ impl PairWriter {
                         &m.ego_motion_flow,
                         &m.projected_scene_flow,
                     ];
-                    let jpeg = renderings::jpeg(&pictures.picture(flow, &all))
+                    let jpeg = renderings::jpeg(&renderings::flow_picture(flow, &all))
                         .map_err(|e| jpeg_err(w, topic, e))?;
                     w.write_compressed_image(topic, t, frame_id, "jpeg", &jpeg)?;
                 }

@@ -49,7 +49,8 @@ fn fields() -> Vec<ros::PointField<'static>> {
 }
 
 /// The cloud of frame t: depth in metres (0 = invalid), the output mask and the scene
-/// flow, all of one size. Unordered (height 1): only pixels with valid depth.
+/// flow, all of one size (else an error saying which differs). Unordered (height 1):
+/// only pixels with valid depth.
 pub fn point_cloud(
     stamp_ns: u64,
     frame_id: &str,
@@ -58,15 +59,22 @@ pub fn point_cloud(
     rigidity: &Mask,
     scene_flow_m: &SceneFlowField,
     stride: usize,
-) -> ros::PointCloud2<'static> {
+) -> Result<ros::PointCloud2<'static>, String> {
     let stride = stride.max(1);
     let (w, h) = (depth0_m.width, depth0_m.height);
     let mut data = Vec::with_capacity(w.div_ceil(stride) * h.div_ceil(stride) * POINT_STEP);
-    let same_size = rigidity.width == w
-        && rigidity.height == h
-        && scene_flow_m.width == w
-        && scene_flow_m.height == h;
-    if same_size {
+    for (what, size) in [
+        ("rigidity", (rigidity.width, rigidity.height)),
+        ("scene flow", (scene_flow_m.width, scene_flow_m.height)),
+    ] {
+        if size != (w, h) {
+            return Err(format!(
+                "the {what} is {}×{} but the depth {w}×{h}",
+                size.0, size.1
+            ));
+        }
+    }
+    {
         for y in (0..h).step_by(stride) {
             for x in (0..w).step_by(stride) {
                 let z = *depth0_m.at(x, y);
@@ -85,7 +93,7 @@ pub fn point_cloud(
         }
     }
     let points = data.len() / POINT_STEP;
-    ros::PointCloud2 {
+    Ok(ros::PointCloud2 {
         header: header(stamp_ns, frame_id),
         height: 1,
         width: points as u32,
@@ -95,7 +103,7 @@ pub fn point_cloud(
         row_step: (points * POINT_STEP) as u32,
         data: Cow::Owned(data),
         is_dense: true,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -131,7 +139,7 @@ mod tests {
             vec![[0.1, 0.2, 0.3], [0.0; 3], [f32::NAN; 3], [0.0, 0.0, -0.5]],
         )
         .unwrap();
-        let c = point_cloud(7, "cam", &k, &depth, &mask, &flow, 1);
+        let c = point_cloud(7, "cam", &k, &depth, &mask, &flow, 1).unwrap();
         assert_eq!((c.width, c.height, c.data.len()), (3, 1, 3 * POINT_STEP));
         let f32_at = |i: usize, off: usize| {
             let b = &c.data[i * POINT_STEP + off..i * POINT_STEP + off + 4];
@@ -150,5 +158,8 @@ mod tests {
         assert_eq!(f32_at(2, 8), 4.0);
         let last = c.fields.last().unwrap();
         assert_eq!(last.offset as usize + 1, POINT_STEP);
+        let small = Plane::from_vec(1, 1, vec![255]).unwrap();
+        let err = point_cloud(7, "cam", &k, &depth, &small, &flow, 1).unwrap_err();
+        assert!(err.contains("rigidity is 1×1"), "{err}");
     }
 }

@@ -36,29 +36,9 @@ pub fn rigidity_overlay(color: &ColorImage, rigidity: &Mask) -> ColorImage {
     }
 }
 
-/// The colour-wheel pictures of a pair's flows, sharing one scale.
-pub struct FlowPictures {
-    table: FlowColorTable,
-}
-
-impl Default for FlowPictures {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl FlowPictures {
-    /// Builds the colour table (once per output).
-    pub fn new() -> Self {
-        Self {
-            table: FlowColorTable::new(),
-        }
-    }
-
-    /// `flow` on the wheel at the scale of `all` (the pair's flows).
-    pub fn picture(&self, flow: &FlowField, all: &[&FlowField]) -> ColorImage {
-        self.table.picture(flow, flow_scale(all))
-    }
+/// `flow` on the colour wheel at the scale of `all` (the pair's flows, so they compare).
+pub fn flow_picture(flow: &FlowField, all: &[&FlowField]) -> ColorImage {
+    FlowColorTable::shared().picture(flow, flow_scale(all))
 }
 
 /// A picture as JPEG bytes.
