@@ -104,32 +104,105 @@ pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
     if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
         return None;
     }
-    let data = &depth_m.data;
-    // Four neighbours exist for 0 ≤ x < w − 1 and 0 ≤ y < h − 1; there truncation is
-    // floor. This runs for every pixel of every pair (eq. 3), so it is branch-light and
-    // divides once.
-    if x >= 0.0 && y >= 0.0 && x < (w - 1) as f64 && y < (h - 1) as f64 {
-        let (ix, iy) = (x as usize, y as usize);
-        let i = iy * w + ix;
-        let [a, b, c, d] = [data[i], data[i + 1], data[i + w], data[i + w + 1]];
-        if valid_depth(a) & valid_depth(b) & valid_depth(c) & valid_depth(d) {
-            let lo = a.min(b).min(c.min(d)) as f64;
-            let hi = a.max(b).max(c.max(d)) as f64;
-            if hi <= lo * DEPTH_DISCONTINUITY_RATIO {
-                let (ax, ay) = (x - ix as f64, y - iy as f64);
-                let [a, b, c, d] = [a, b, c, d].map(f64::from);
-                // 1 / Σ wᵢ/dᵢ over a common denominator: abcd / Σ wᵢ·(abcd/dᵢ).
-                let (ab, cd) = (a * b, c * d);
-                let weighted = (1.0 - ay) * ((1.0 - ax) * b * cd + ax * a * cd)
-                    + ay * ((1.0 - ax) * ab * d + ax * ab * c);
-                return Some(ab * cd / weighted);
-            }
-        }
+    if let Some(z) = interpolated_depth_m(depth_m, x, y) {
+        return Some(z);
     }
+    let data = &depth_m.data;
     let xn = ((x + 0.5) as usize).min(w - 1);
     let yn = ((y + 0.5) as usize).min(h - 1);
     let d = data[yn * w + xn];
     valid_depth(d).then_some(d as f64)
+}
+
+/// The inverse-depth interpolation of [`sample_depth_m`] at `(x, y)`, which must be inside
+/// the image: `Some` only where the four surrounding pixels exist, are valid and lie
+/// within [`DEPTH_DISCONTINUITY_RATIO`] of one another (then the position is on no depth
+/// edge either, [`straddles_depth_edge`]).
+#[inline]
+fn interpolated_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
+    let w = depth_m.width;
+    let data = &depth_m.data;
+    // Four neighbours exist for 0 ≤ x < w − 1 and 0 ≤ y < h − 1; there truncation is
+    // floor. This runs for every pixel of every pair (eq. 3), so it is branch-light and
+    // divides once.
+    if !(x >= 0.0 && y >= 0.0 && x < (w - 1) as f64 && y < (depth_m.height - 1) as f64) {
+        return None;
+    }
+    let (ix, iy) = (x as usize, y as usize);
+    let i = iy * w + ix;
+    let [a, b, c, d] = [data[i], data[i + 1], data[i + w], data[i + w + 1]];
+    if !(valid_depth(a) & valid_depth(b) & valid_depth(c) & valid_depth(d)) {
+        return None;
+    }
+    let lo = a.min(b).min(c.min(d)) as f64;
+    let hi = a.max(b).max(c.max(d)) as f64;
+    if hi > lo * DEPTH_DISCONTINUITY_RATIO {
+        return None;
+    }
+    let (ax, ay) = (x - ix as f64, y - iy as f64);
+    let [a, b, c, d] = [a, b, c, d].map(f64::from);
+    // 1 / Σ wᵢ/dᵢ over a common denominator: abcd / Σ wᵢ·(abcd/dᵢ).
+    let (ab, cd) = (a * b, c * d);
+    let weighted =
+        (1.0 - ay) * ((1.0 - ax) * b * cd + ax * a * cd) + ay * ((1.0 - ax) * ab * d + ax * ab * c);
+    Some(ab * cd / weighted)
+}
+
+/// [`sample_depth_m`] where `(x, y)` is not on a depth edge ([`straddles_depth_edge`]),
+/// `None` where it is: the depth of the flow target in eq. 3. The common case (four valid
+/// pixels within the ratio) reads the pixels once.
+#[inline]
+pub fn sample_depth_off_edge_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
+    let (w, h) = (depth_m.width, depth_m.height);
+    if w == 0 || h == 0 || depth_m.data.len() != w * h {
+        return None;
+    }
+    if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
+        return None;
+    }
+    if let Some(z) = interpolated_depth_m(depth_m, x, y) {
+        return Some(z);
+    }
+    if straddles_depth_edge(depth_m, x, y) {
+        return None;
+    }
+    sample_depth_m(depth_m, x, y)
+}
+
+/// `edges[y * w + x]`: the 2×2 block with top-left pixel `(x, y)` (clamped at the
+/// right and bottom borders) straddles a depth edge, as [`straddles_depth_edge`] at
+/// `(x, y)` decides; for [`on_depth_edge_in`], once per image instead of twice a pixel.
+pub fn depth_edge_blocks(depth_m: &DepthImage) -> Vec<bool> {
+    let (w, h) = (depth_m.width, depth_m.height);
+    let mut edges = vec![false; w * h];
+    if w == 0 || h == 0 || depth_m.data.len() != w * h {
+        return edges;
+    }
+    edges.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let y1 = (y + 1).min(h - 1);
+        let (top, bottom) = (depth_m.row(y), depth_m.row(y1));
+        for (x, e) in row.iter_mut().enumerate() {
+            let x1 = (x + 1).min(w - 1);
+            let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
+            for d in [top[x], top[x1], bottom[x], bottom[x1]] {
+                if valid_depth(d) {
+                    lo = lo.min(d);
+                    hi = hi.max(d);
+                }
+            }
+            *e = hi > 0.0 && f64::from(hi) > f64::from(lo) * DEPTH_DISCONTINUITY_RATIO;
+        }
+    });
+    edges
+}
+
+/// [`on_depth_edge`] from the image's [`depth_edge_blocks`]: the block up and left of
+/// pixel `(x, y)` (clamped at the top-left border) or the block it starts, where that one
+/// is inside the image.
+#[inline]
+pub fn on_depth_edge_in(edges: &[bool], (w, h): (usize, usize), x: usize, y: usize) -> bool {
+    let (ux, uy) = (x.saturating_sub(1), y.saturating_sub(1));
+    edges[uy * w + ux] || (x + 1 < w && y + 1 < h && edges[y * w + x])
 }
 
 /// True when the valid depths of the (up to) four pixels around sub-pixel position
@@ -198,10 +271,7 @@ pub fn scene_flow_at(
     flow: [f64; 2],
 ) -> Option<[f64; 3]> {
     let (u1, v1) = (u + flow[0], v + flow[1]);
-    if straddles_depth_edge(depth1_m, u1, v1) {
-        return None;
-    }
-    let z1 = sample_depth_m(depth1_m, u1, v1)?;
+    let z1 = sample_depth_off_edge_m(depth1_m, u1, v1)?;
     let p1_in_cam0: Point3<f64> = cam0_from_cam1 * intrinsics.unproject(u1, v1, z1);
     let d = p1_in_cam0 - intrinsics.unproject(u, v, depth0_m);
     Some([d.x, d.y, d.z])
@@ -351,6 +421,7 @@ pub fn compose(
     let backward = RigidMap::new(&cam1_from_cam0.inverse());
     let k = intrinsics;
     let column: Vec<f64> = (0..w).map(|x| (x as f64 - k.cx) / k.fx).collect();
+    let edges0 = depth_edge_blocks(depth0_m);
     ego_motion_flow
         .data
         .par_chunks_mut(w)
@@ -387,17 +458,14 @@ pub fn compose(
                 }
                 // A pixel on a depth edge of frame t: its depth may be either side's
                 // (or a mix), and the flow there follows one or the other.
-                if on_depth_edge(depth0_m, x, y) {
+                if on_depth_edge_in(&edges0, (w, h), x, y) {
                     continue;
                 }
                 let (u1, v1) = (x as f64 + du as f64, y as f64 + dv as f64);
                 // Across a depth edge z₁ is not known: the flow target may be the
                 // foreground or the background, and either choice draws metres of
                 // motion that never happened.
-                if straddles_depth_edge(depth1_m, u1, v1) {
-                    continue;
-                }
-                let Some(z1) = sample_depth_m(depth1_m, u1, v1) else {
+                let Some(z1) = sample_depth_off_edge_m(depth1_m, u1, v1) else {
                     continue;
                 };
                 let p1 = k.unproject(u1, v1, z1);
@@ -527,6 +595,51 @@ mod tests {
             checked += 1;
         }
         assert!(checked > 8000, "{checked}");
+    }
+
+    /// The per-image edge blocks decide each pixel as [`on_depth_edge`] does, and the
+    /// fused sampler is [`sample_depth_m`] off the edges and `None` on them, on a depth
+    /// image with holes, steps and borders, at integer, half and random positions.
+    #[test]
+    fn the_fast_edge_tests_agree_with_the_reference() {
+        let (w, h) = (23, 17);
+        let data: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                match (x * 7 + y * 13) % 11 {
+                    0 => 0.0,
+                    1 | 2 => 4.0 + (x as f32) * 0.01,
+                    _ => 1.0 + (y as f32) * 0.02,
+                }
+            })
+            .collect();
+        let depth = DepthImage::from_vec(w, h, data).unwrap();
+        let edges = depth_edge_blocks(&depth);
+        for y in 0..h {
+            for x in 0..w {
+                assert_eq!(
+                    on_depth_edge_in(&edges, (w, h), x, y),
+                    on_depth_edge(&depth, x, y),
+                    "({x}, {y})"
+                );
+            }
+        }
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 33) as f64 / (1u64 << 31) as f64) * (w as f64 + 2.0) - 1.5
+        };
+        for _ in 0..5000 {
+            let (x, y) = (next(), next() * h as f64 / w as f64);
+            let want = if straddles_depth_edge(&depth, x, y) {
+                None
+            } else {
+                sample_depth_m(&depth, x, y)
+            };
+            assert_eq!(sample_depth_off_edge_m(&depth, x, y), want, "({x}, {y})");
+        }
     }
 
     #[test]
