@@ -23,7 +23,8 @@ pub const RECORD: &str = "rigidflow";
 pub mod keys {
     /// `rigidflow` version (Cargo.toml).
     pub const VERSION: &str = "version";
-    /// Git commit of the build, when built from a checkout.
+    /// Git commit of the build, when built from a checkout (`COMMIT-dirty.HASH` from a
+    /// tree with uncommitted changes).
     pub const COMMIT: &str = "git_commit";
     /// `process` or `live`.
     pub const COMMAND: &str = "command";
