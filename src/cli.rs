@@ -543,15 +543,15 @@ pub struct PipelineArgs {
     pub threads: Option<usize>,
     /// What to write per pair: names and groups, comma-separated; `-NAME` takes one out
     /// (`default,scene_flow`, `all,-images`; README "Outputs" gives what each costs in MB
-    /// a pair). Default: `rigidity` (mono8 mask, exact),
-    /// `camera_motion` (TransformStamped C1), `stats` (PairStats), `tf` (the trajectory
-    /// world → camera on /tf), `points` (PointCloud2 of frame t: x, y, z, scene flow,
-    /// rigid; see --point-stride) and `rigidity_image` (JPEG of the mask over the colour
-    /// image). A flag away: `optical_flow_image`, `ego_flow_image`,
+    /// a pair). Default: `rigidity` (mono8 mask, exact), `camera_motion`
+    /// (TransformStamped C1), `stats` (PairStats), `tf` (the trajectory world → camera on
+    /// /tf), `camera_info` (for viewers to place the images), `points` (PointCloud2 of
+    /// frame t: x, y, z, scene flow, rigid; see --point-stride) and `rigidity_image` (JPEG
+    /// of the mask over the colour image). A flag away: `optical_flow_image`, `ego_flow_image`,
     /// `projected_scene_flow_image` (JPEG, colour wheel; group `images` with
     /// `rigidity_image`), and the raw fields of equations 3-5 for programs,
     /// `optical_flow`, `ego_flow`, `projected_scene_flow` (32FC2) and `scene_flow`
-    /// (32FC3) (group `fields`: 20 bytes a pixel, uncompressible). `all`: everything.
+    /// (32FC3) (group `fields`: 36 bytes a pixel, barely compressible). `all`: everything.
     #[arg(long, value_name = "LIST", default_value = "default", value_parser = crate::outputs::OutputSet::parse)]
     pub outputs: crate::outputs::OutputSet,
     /// The point cloud (`--outputs points`) takes one pixel in N×N: every Nth pixel of

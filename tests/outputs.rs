@@ -17,7 +17,8 @@ const FRAMES: &str = "4";
 const PAIRS: u64 = 3;
 
 /// The default topics, one message per pair each except `/tf` (one pose per frame).
-const DEFAULT_TOPICS: [&str; 6] = [
+const DEFAULT_TOPICS: [&str; 7] = [
+    "/rigidflow/camera_info",
     "/rigidflow/camera_motion",
     "/rigidflow/points",
     "/rigidflow/rigidity",
@@ -149,8 +150,9 @@ fn the_default_output_is_standard_messages_with_provenance() {
 }
 
 /// Rerun's own MCAP loader converts the default output without a decode error, and the
-/// recording has, for every pair, a transform on `/tf` (one per frame), a point cloud and
-/// the overlay image.
+/// recording has, for every pair, a transform on `/tf` (one per frame), a point cloud,
+/// the overlay image and the pinhole that places the images in 3D (without it Rerun's
+/// 3D view of the output draws nothing: the images' frame has no path to `world`).
 #[test]
 fn rerun_loads_the_default_output_as_transforms_points_and_images() {
     let dir = tempfile::tempdir().unwrap();
@@ -189,6 +191,10 @@ fn rerun_loads_the_default_output_as_transforms_points_and_images() {
     assert_eq!(rows_with("/tf", "Transform3D:child_frame"), PAIRS + 1);
     assert_eq!(rows_with("/rigidflow/points", "Points3D:positions"), PAIRS);
     assert_eq!(
+        rows_with("/rigidflow/camera_info", "Pinhole:image_from_camera"),
+        PAIRS
+    );
+    assert_eq!(
         rows_with(
             "/rigidflow/rigidity_overlay/compressed",
             "EncodedImage:blob"
@@ -214,7 +220,7 @@ fn outputs_are_selectable() {
     assert_all_decode(&v);
     assert_eq!(
         v["topics"].as_object().unwrap().len(),
-        13,
+        14,
         "{:?}",
         topic_names(&v)
     );

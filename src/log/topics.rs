@@ -18,6 +18,9 @@ pub const STATS: &str = "/rigidflow/stats";
 /// Output: per pair, `tf2_msgs/msg/TFMessage`, world → frame t+1's camera (and world →
 /// frame t's at the first pair): the trajectory composed from the camera motions.
 pub const TF: &str = "/tf";
+/// Output: per pair, `sensor_msgs/msg/CameraInfo` of frame t's camera, beside the
+/// images (viewers place the images in 3D with it).
+pub const CAMERA_INFO: &str = "/rigidflow/camera_info";
 /// Output: per pair, `sensor_msgs/msg/PointCloud2`, frame t's points (x, y, z, rigid,
 /// scene_flow_x/y/z), every Nth pixel.
 pub const POINTS: &str = "/rigidflow/points";

@@ -122,6 +122,12 @@ impl PairWriter {
                         w.write_tf(topic, stamp_ns, WORLD_FRAME, frame_id, &world_from_cam)?;
                     }
                 }
+                OutputKind::CameraInfo => {
+                    if let Some(f0) = frame0 {
+                        let size = (f0.color.width, f0.color.height);
+                        w.write_camera_info(topic, t, frame_id, size, &f0.intrinsics)?;
+                    }
+                }
                 OutputKind::Points => {
                     if let Some(f0) = frame0 {
                         let stride = self.point_stride.unwrap_or_else(|| {

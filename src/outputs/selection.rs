@@ -19,6 +19,8 @@ pub enum OutputKind {
     Stats,
     /// `/tf`: the composed camera trajectory.
     Trajectory,
+    /// `CameraInfo` of frame t's camera (viewers place the images with it).
+    CameraInfo,
     /// `PointCloud2` of frame t with rigidity and scene flow.
     Points,
     /// JPEG: the mask over the colour image.
@@ -41,11 +43,12 @@ pub enum OutputKind {
 
 impl OutputKind {
     /// Every output, in the order they are written.
-    pub const ALL: [OutputKind; 13] = [
+    pub const ALL: [OutputKind; 14] = [
         Self::Rigidity,
         Self::CameraMotion,
         Self::Stats,
         Self::Trajectory,
+        Self::CameraInfo,
         Self::Points,
         Self::RigidityImage,
         Self::OpticalFlowImage,
@@ -58,11 +61,12 @@ impl OutputKind {
     ];
 
     /// The outputs written when `--outputs` is not given.
-    pub const DEFAULT: [OutputKind; 6] = [
+    pub const DEFAULT: [OutputKind; 7] = [
         Self::Rigidity,
         Self::CameraMotion,
         Self::Stats,
         Self::Trajectory,
+        Self::CameraInfo,
         Self::Points,
         Self::RigidityImage,
     ];
@@ -74,6 +78,7 @@ impl OutputKind {
             Self::CameraMotion => "camera_motion",
             Self::Stats => "stats",
             Self::Trajectory => "tf",
+            Self::CameraInfo => "camera_info",
             Self::Points => "points",
             Self::RigidityImage => "rigidity_image",
             Self::OpticalFlowImage => "optical_flow_image",
@@ -93,6 +98,7 @@ impl OutputKind {
             Self::CameraMotion => topics::CAMERA_MOTION,
             Self::Stats => topics::STATS,
             Self::Trajectory => topics::TF,
+            Self::CameraInfo => topics::CAMERA_INFO,
             Self::Points => topics::POINTS,
             Self::RigidityImage => topics::RIGIDITY_IMAGE,
             Self::OpticalFlowImage => topics::OPTICAL_FLOW_IMAGE,
@@ -114,6 +120,7 @@ impl OutputKind {
         matches!(
             self,
             Self::Points
+                | Self::CameraInfo
                 | Self::RigidityImage
                 | Self::OpticalFlowImage
                 | Self::EgoFlowImage
