@@ -88,6 +88,21 @@ fn check_intrinsics(intrinsics: &Intrinsics) -> Result<(), MotionError> {
     }
 }
 
+/// True when `depth_m` is a well-formed image and sub-pixel position `(x, y)` lies on it
+/// (within half a pixel of a pixel centre); false for NaN coordinates too.
+#[inline]
+fn covers(depth_m: &DepthImage, x: f64, y: f64) -> bool {
+    let (w, h) = (depth_m.width, depth_m.height);
+    // NaN fails every comparison, so NaN coordinates are outside.
+    w > 0
+        && h > 0
+        && depth_m.data.len() == w * h
+        && x >= -0.5
+        && y >= -0.5
+        && x < w as f64 - 0.5
+        && y < h as f64 - 0.5
+}
+
 /// Depth of `depth_m` at sub-pixel position `(x, y)` (pixel centres at integers), metres;
 /// `None` outside the image or without a valid reading.
 ///
@@ -96,14 +111,10 @@ fn check_intrinsics(intrinsics: &Intrinsics) -> Result<(), MotionError> {
 /// pixel coordinates on a plane, so this is exact on planar surfaces. Otherwise (an edge
 /// of the image, an invalid neighbour, a depth discontinuity) it takes the nearest pixel.
 pub fn sample_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
+    if !covers(depth_m, x, y) {
+        return None;
+    }
     let (w, h) = (depth_m.width, depth_m.height);
-    if w == 0 || h == 0 || depth_m.data.len() != w * h {
-        return None;
-    }
-    // `!(a && b)` form so that NaN coordinates are rejected too.
-    if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
-        return None;
-    }
     if let Some(z) = interpolated_depth_m(depth_m, x, y) {
         return Some(z);
     }
@@ -153,11 +164,7 @@ fn interpolated_depth_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
 /// pixels within the ratio) reads the pixels once.
 #[inline]
 pub fn sample_depth_off_edge_m(depth_m: &DepthImage, x: f64, y: f64) -> Option<f64> {
-    let (w, h) = (depth_m.width, depth_m.height);
-    if w == 0 || h == 0 || depth_m.data.len() != w * h {
-        return None;
-    }
-    if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
+    if !covers(depth_m, x, y) {
         return None;
     }
     if let Some(z) = interpolated_depth_m(depth_m, x, y) {
@@ -211,13 +218,10 @@ pub fn on_depth_edge_in(edges: &[bool], (w, h): (usize, usize), x: usize, y: usi
 /// outside the image are not on an edge (they have no depth at all).
 #[inline]
 pub fn straddles_depth_edge(depth_m: &DepthImage, x: f64, y: f64) -> bool {
+    if !covers(depth_m, x, y) {
+        return false;
+    }
     let (w, h) = (depth_m.width, depth_m.height);
-    if w == 0 || h == 0 || depth_m.data.len() != w * h {
-        return false;
-    }
-    if !(x >= -0.5 && y >= -0.5 && x < w as f64 - 0.5 && y < h as f64 - 0.5) {
-        return false;
-    }
     // x, y ≥ -0.5 here: the floor of a clamped non-negative value.
     let x0 = (x.max(0.0) as usize).min(w - 1);
     let y0 = (y.max(0.0) as usize).min(h - 1);

@@ -4,9 +4,10 @@
 //! or watchdog), the SHA-256 of the input log and of the RTN model, and whether the run
 //! was complete. Nothing host- or time-dependent: the same run gives the same record.
 //!
-//! SHA-256 because every reader has it (Python's `hashlib`, `sha256sum`); with the CPU's
-//! SHA extensions it reads about 1.5-2 GB/s, and `process` hashes on a thread of its own
-//! while the pairs are computed.
+//! SHA-256 because every reader has it (Python's `hashlib`, `sha256sum`). With the CPU's
+//! SHA extensions it costs well under a second a GB: `process --skip-existing` on a
+//! 145 MB log, scan and hash included, takes 0.19 s on the 2-core box; a normal run
+//! hashes on a thread of its own while the pairs are computed.
 
 use std::collections::BTreeMap;
 use std::io::Read;
