@@ -103,12 +103,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         _ => crate::import::CAMERA_FRAME.to_string(),
     };
     let input_hash = match &from {
-        Some(path) if args.output.is_some() => {
-            let path = path.clone();
-            Some(super::process::InputHash::Running(std::thread::spawn(
-                move || crate::outputs::provenance::sha256_file(&path),
-            )))
-        }
+        Some(path) if args.output.is_some() => Some(super::process::InputHash::start(path, &stop)),
         _ => {
             provenance.set(
                 crate::outputs::provenance::keys::INPUT,
@@ -274,7 +269,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     };
     if let Some(mut w) = writer {
         if let (Some(hash), Some(path)) = (input_hash, &from) {
-            hash.record(path, w.provenance_mut())?;
+            hash.record(path, w.provenance_mut());
         }
         w.finish(if stop.load(Ordering::SeqCst) {
             "incomplete: interrupted"

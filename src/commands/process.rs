@@ -86,7 +86,13 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         .concat(),
     )?;
     let input_hash = if args.skip_existing {
-        let hash = provenance::sha256_file(&input)?;
+        let Some(hash) = provenance::sha256_file_until(&input, &stop)? else {
+            eprintln!(
+                "rigidflow: interrupted while hashing {} for --skip-existing; nothing was written",
+                input.display()
+            );
+            return Ok(Outcome::DataLoss);
+        };
         let mut planned = provenance.clone();
         planned.set_input(&input, hash.clone());
         if let Some(why) = already_done(&output, &planned) {
@@ -99,9 +105,8 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         }
         InputHash::Done(hash)
     } else {
-        // Beside the run, on a thread of its own; joined when the output is finished.
-        let path = input.clone();
-        InputHash::Running(std::thread::spawn(move || provenance::sha256_file(&path)))
+        // Beside the run; joined when the output is finished.
+        InputHash::start(&input, &stop)
     };
     let (stages, sources) = build_stages(pipeline, &reader, &log, &input)?;
     // Opened before any output exists, so a refused transport leaves nothing behind.
@@ -229,7 +234,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                 PipelineError::Stalled(_) => "incomplete: a stage stalled",
                 _ => "incomplete: the run failed",
             };
-            input_hash.record(&input, writer.provenance_mut())?;
+            input_hash.record(&input, writer.provenance_mut());
             if let Err(closing) = writer.finish(status) {
                 if let Some(rec) = recorder {
                     rec.abandon();
@@ -266,7 +271,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     } else {
         provenance::COMPLETE
     };
-    input_hash.record(&input, writer.provenance_mut())?;
+    input_hash.record(&input, writer.provenance_mut());
     writer.finish(status)?;
     if let Some(rec) = recorder {
         rec.finish()?;
@@ -678,25 +683,44 @@ pub fn load_model(path: Option<&std::path::Path>) -> anyhow::Result<RtnModel> {
 }
 
 /// The hash of the input log: computed before the run (`--skip-existing`) or on a
-/// thread beside it.
+/// thread beside it, which a signal cancels.
 pub enum InputHash {
     /// Computed.
     Done((String, u64)),
-    /// Being computed.
-    Running(std::thread::JoinHandle<Result<(String, u64), LogError>>),
+    /// Being computed (`None`: cancelled).
+    Running(std::thread::JoinHandle<Result<Option<(String, u64)>, LogError>>),
 }
 
 impl InputHash {
-    /// Sets the input of `provenance` (waiting for the hash if need be).
-    pub fn record(self, input: &Path, provenance: &mut Provenance) -> anyhow::Result<()> {
+    /// Starts hashing `input` on a thread of its own, given up once `cancel` is set.
+    pub fn start(input: &Path, cancel: &Arc<AtomicBool>) -> Self {
+        let (path, cancel) = (input.to_path_buf(), Arc::clone(cancel));
+        InputHash::Running(std::thread::spawn(move || {
+            provenance::sha256_file_until(&path, &cancel)
+        }))
+    }
+
+    /// Sets the input of `provenance`, waiting for the hash if need be. Without one (an
+    /// interrupted run, an input that could not be read again) the record names the
+    /// input only, and says why on stderr.
+    pub fn record(self, input: &Path, provenance: &mut Provenance) {
         let hash = match self {
-            InputHash::Done(h) => h,
-            InputHash::Running(thread) => thread
-                .join()
-                .map_err(|_| anyhow::anyhow!("hashing {} failed", input.display()))??,
+            InputHash::Done(h) => Ok(Some(h)),
+            InputHash::Running(thread) => thread.join().unwrap_or_else(|_| {
+                Err(LogError::Content {
+                    path: input.to_path_buf(),
+                    detail: "the hashing thread panicked".into(),
+                })
+            }),
         };
-        provenance.set_input(input, hash);
-        Ok(())
+        match hash {
+            Ok(Some(h)) => provenance.set_input(input, h),
+            Ok(None) => provenance.set_input_name(input),
+            Err(e) => {
+                eprintln!("rigidflow: the output's provenance names no input hash: {e}");
+                provenance.set_input_name(input);
+            }
+        }
     }
 }
 

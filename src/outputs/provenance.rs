@@ -61,6 +61,16 @@ fn hex(digest: &[u8]) -> String {
 
 /// SHA-256 of the file at `path` and its length, read in 1 MiB blocks.
 pub fn sha256_file(path: &Path) -> Result<(String, u64), LogError> {
+    let never = std::sync::atomic::AtomicBool::new(false);
+    sha256_file_until(path, &never).map(|h| h.unwrap_or_default())
+}
+
+/// [`sha256_file`], given up (`None`) as soon as `cancel` is set: an interrupted run
+/// does not wait for the hash of a large input.
+pub fn sha256_file_until(
+    path: &Path,
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Result<Option<(String, u64)>, LogError> {
     let io_err = |cause| LogError::Io {
         path: path.to_path_buf(),
         cause,
@@ -70,6 +80,9 @@ pub fn sha256_file(path: &Path) -> Result<(String, u64), LogError> {
     let mut buf = vec![0u8; 1 << 20];
     let mut len = 0u64;
     loop {
+        if cancel.load(std::sync::atomic::Ordering::Relaxed) {
+            return Ok(None);
+        }
         let n = match file.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => n,
@@ -79,7 +92,7 @@ pub fn sha256_file(path: &Path) -> Result<(String, u64), LogError> {
         hasher.update(&buf[..n]);
         len += n as u64;
     }
-    Ok((hex(&hasher.finalize()), len))
+    Ok(Some((hex(&hasher.finalize()), len)))
 }
 
 /// The git commit this binary was built from, when built from a checkout.
@@ -114,13 +127,19 @@ impl Provenance {
 
     /// The input log: its file name, size and hash.
     pub fn set_input(&mut self, path: &Path, (sha256, bytes): (String, u64)) {
+        self.set_input_name(path);
+        self.set(keys::INPUT_BYTES, bytes.to_string());
+        self.set(keys::INPUT_SHA256, sha256);
+    }
+
+    /// The input log's file name only (its hash is not known: the run was interrupted
+    /// before it was computed, or the file could not be read again).
+    pub fn set_input_name(&mut self, path: &Path) {
         let name = path
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
         self.set(keys::INPUT, name);
-        self.set(keys::INPUT_BYTES, bytes.to_string());
-        self.set(keys::INPUT_SHA256, sha256);
     }
 
     /// The model: `name` (`shipped` or the file name) and the hash of its bytes.
