@@ -151,7 +151,8 @@ impl PairWriter {
                 }
                 OutputKind::RigidityImage => {
                     if let Some(f0) = frame0 {
-                        let img = renderings::rigidity_overlay(&f0.color, &pair.rigidity);
+                        let img = renderings::rigidity_overlay(&f0.color, &pair.rigidity)
+                            .map_err(|e| jpeg_err(w, topic, e))?;
                         let jpeg = renderings::jpeg(&img).map_err(|e| jpeg_err(w, topic, e))?;
                         w.write_compressed_image(topic, t, frame_id, "jpeg", &jpeg)?;
                     }
@@ -230,7 +231,7 @@ impl PairWriter {
 fn jpeg_err(w: &LogWriter, topic: &str, e: String) -> LogError {
     LogError::Write {
         path: w.path().to_path_buf(),
-        detail: format!("encoding the JPEG of {topic}: {e}"),
+        detail: format!("rendering {topic}: {e}"),
     }
 }
 

@@ -14,26 +14,31 @@ pub const JPEG_QUALITY: u8 = 85;
 const MOVING_RGB: [u16; 3] = [255, 40, 40];
 
 /// Frame t's colour image with moving pixels tinted red (60 %) and static ones as they
-/// are; a mask of another size gives the colour image unchanged.
-pub fn rigidity_overlay(color: &ColorImage, rigidity: &Mask) -> ColorImage {
-    let same = color.width == rigidity.width && color.height == rigidity.height;
+/// are; a mask of another size is an error saying so.
+pub fn rigidity_overlay(color: &ColorImage, rigidity: &Mask) -> Result<ColorImage, String> {
+    if (color.width, color.height) != (rigidity.width, rigidity.height) {
+        return Err(format!(
+            "the mask is {}×{} but the colour image {}×{}",
+            rigidity.width, rigidity.height, color.width, color.height
+        ));
+    }
     let data = color
         .data
         .iter()
-        .zip(rigidity.data.iter().chain(std::iter::repeat(&255)))
+        .zip(&rigidity.data)
         .map(|(c, &m)| {
-            if !same || is_rigid(m) {
+            if is_rigid(m) {
                 *c
             } else {
                 std::array::from_fn(|i| ((c[i] as u16 * 2 + MOVING_RGB[i] * 3) / 5) as u8)
             }
         })
         .collect();
-    Plane {
+    Ok(Plane {
         width: color.width,
         height: color.height,
         data,
-    }
+    })
 }
 
 /// `flow` on the colour wheel at the scale of `all` (the pair's flows, so they compare).
@@ -55,12 +60,14 @@ mod tests {
     fn overlay_tints_moving_pixels() {
         let color = Plane::from_vec(2, 1, vec![[10, 20, 30], [10, 20, 30]]).unwrap();
         let mask = Plane::from_vec(2, 1, vec![255, 0]).unwrap();
-        let o = rigidity_overlay(&color, &mask);
+        let o = rigidity_overlay(&color, &mask).unwrap();
         assert_eq!(o.data[0], [10, 20, 30]);
         assert!(
             o.data[1][0] > 150 && o.data[1][1] < 40 && o.data[1][2] < 40,
             "{:?}",
             o.data[1]
         );
+        let small = Plane::from_vec(1, 1, vec![255]).unwrap();
+        assert!(rigidity_overlay(&color, &small).is_err());
     }
 }
