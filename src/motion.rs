@@ -190,14 +190,7 @@ pub fn depth_edge_blocks(depth_m: &DepthImage) -> Vec<bool> {
         let (top, bottom) = (depth_m.row(y), depth_m.row(y1));
         for (x, e) in row.iter_mut().enumerate() {
             let x1 = (x + 1).min(w - 1);
-            let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
-            for d in [top[x], top[x1], bottom[x], bottom[x1]] {
-                if valid_depth(d) {
-                    lo = lo.min(d);
-                    hi = hi.max(d);
-                }
-            }
-            *e = hi > 0.0 && f64::from(hi) > f64::from(lo) * DEPTH_DISCONTINUITY_RATIO;
+            *e = spans_depth_edge([top[x], top[x1], bottom[x], bottom[x1]]);
         }
     });
     edges
@@ -226,9 +219,17 @@ pub fn straddles_depth_edge(depth_m: &DepthImage, x: f64, y: f64) -> bool {
     let x0 = (x.max(0.0) as usize).min(w - 1);
     let y0 = (y.max(0.0) as usize).min(h - 1);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let at = |px: usize, py: usize| depth_m.data[py * w + px];
+    spans_depth_edge([at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1)])
+}
+
+/// True when the valid ones of a 2×2 block's depths differ by more than
+/// [`DEPTH_DISCONTINUITY_RATIO`] (the test of [`straddles_depth_edge`] and
+/// [`depth_edge_blocks`]).
+#[inline]
+fn spans_depth_edge(depths_m: [f32; 4]) -> bool {
     let (mut lo, mut hi) = (f32::INFINITY, 0.0f32);
-    for (px, py) in [(x0, y0), (x1, y0), (x0, y1), (x1, y1)] {
-        let d = depth_m.data[py * w + px];
+    for d in depths_m {
         if valid_depth(d) {
             lo = lo.min(d);
             hi = hi.max(d);
