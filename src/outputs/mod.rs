@@ -18,6 +18,7 @@ use crate::frame::RgbdFrame;
 use crate::log::{ros, schema, topics, LogError, LogWriter};
 use crate::pipeline::pair::rigid_ratio;
 use crate::pipeline::wire::PairMsg;
+use crate::viz::images::flow_scale;
 pub use provenance::Provenance;
 pub use selection::{OutputKind, OutputSet};
 use trajectory::FramePoses;
@@ -84,13 +85,21 @@ impl PairWriter {
     pub fn write(&mut self, msg: &PairMsg, frame0: Option<&RgbdFrame>) -> Result<(), LogError> {
         let t = msg.stamp_ns;
         let pair = &msg.result;
-        let frame_id = self.frame_id.clone();
+        let Self {
+            writer: w,
+            outputs,
+            frame_id,
+            point_stride,
+            sources,
+            poses,
+            ..
+        } = self;
         let frame_id = frame_id.as_str();
         let frame0 = match frame0 {
             Some(f) => Some(f),
-            None if self.needs_frames() => {
+            None if outputs.needs_frames() => {
                 return Err(LogError::Write {
-                    path: self.writer.path().to_path_buf(),
+                    path: w.path().to_path_buf(),
                     detail: format!(
                     "frame t of pair {} (stamp {t}) is not at hand for its point cloud and images",
                     msg.pair_index
@@ -99,9 +108,16 @@ impl PairWriter {
             }
             None => None,
         };
-        for kind in self.outputs.kinds().to_vec() {
+        let m = &pair.motion;
+        let flows = [
+            &msg.optical_flow,
+            &m.ego_motion_flow,
+            &m.projected_scene_flow,
+        ];
+        // The flow pictures' common scale, computed once for the three (when drawn).
+        let mut flow_scale_px = None;
+        for &kind in outputs.kinds() {
             let topic = kind.topic();
-            let w = &mut self.writer;
             match kind {
                 OutputKind::Rigidity => w.write_mono8(topic, t, frame_id, &pair.rigidity)?,
                 OutputKind::CameraMotion => w.write_transform_stamped(
@@ -112,12 +128,12 @@ impl PairWriter {
                     &pair.cam1_from_cam0,
                 )?,
                 OutputKind::Stats => {
-                    let stats = pair_stats(msg, frame_id, &self.sources);
+                    let stats = pair_stats(msg, frame_id, sources);
                     w.write(topic, schema::PAIR_STATS, t, &stats)?
                 }
                 OutputKind::Trajectory => {
                     for (stamp_ns, world_from_cam) in
-                        self.poses.pair(t, msg.stamp_next_ns, &pair.cam1_from_cam0)
+                        poses.pair(t, msg.stamp_next_ns, &pair.cam1_from_cam0)
                     {
                         w.write_tf(topic, stamp_ns, WORLD_FRAME, frame_id, &world_from_cam)?;
                     }
@@ -130,7 +146,7 @@ impl PairWriter {
                 }
                 OutputKind::Points => {
                     if let Some(f0) = frame0 {
-                        let stride = self.point_stride.unwrap_or_else(|| {
+                        let stride = point_stride.unwrap_or_else(|| {
                             points::auto_stride(f0.depth_m.width, f0.depth_m.height)
                         });
                         let cloud = points::point_cloud(
@@ -160,18 +176,13 @@ impl PairWriter {
                 OutputKind::OpticalFlowImage
                 | OutputKind::EgoFlowImage
                 | OutputKind::ProjectedSceneFlowImage => {
-                    let m = &pair.motion;
                     let flow = match kind {
-                        OutputKind::OpticalFlowImage => &msg.optical_flow,
-                        OutputKind::EgoFlowImage => &m.ego_motion_flow,
-                        _ => &m.projected_scene_flow,
+                        OutputKind::OpticalFlowImage => flows[0],
+                        OutputKind::EgoFlowImage => flows[1],
+                        _ => flows[2],
                     };
-                    let all = [
-                        &msg.optical_flow,
-                        &m.ego_motion_flow,
-                        &m.projected_scene_flow,
-                    ];
-                    let jpeg = renderings::jpeg(&renderings::flow_picture(flow, &all))
+                    let scale_px = *flow_scale_px.get_or_insert_with(|| flow_scale(&flows));
+                    let jpeg = renderings::jpeg(&renderings::flow_picture(flow, scale_px))
                         .map_err(|e| jpeg_err(w, topic, e))?;
                     w.write_compressed_image(topic, t, frame_id, "jpeg", &jpeg)?;
                 }

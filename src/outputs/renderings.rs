@@ -5,7 +5,7 @@
 
 use crate::frame::{ColorImage, FlowField, Mask, Plane};
 use crate::refine::is_rigid;
-use crate::viz::images::{encode_jpeg, flow_scale, FlowColorTable};
+use crate::viz::images::{encode_jpeg, FlowColorTable};
 
 /// JPEG quality of the renderings.
 pub const JPEG_QUALITY: u8 = 85;
@@ -41,9 +41,10 @@ pub fn rigidity_overlay(color: &ColorImage, rigidity: &Mask) -> Result<ColorImag
     })
 }
 
-/// `flow` on the colour wheel at the scale of `all` (the pair's flows, so they compare).
-pub fn flow_picture(flow: &FlowField, all: &[&FlowField]) -> ColorImage {
-    FlowColorTable::shared().picture(flow, flow_scale(all))
+/// `flow` on the colour wheel saturating at `scale_px` (the pair's
+/// [`crate::viz::images::flow_scale`], so its flows compare).
+pub fn flow_picture(flow: &FlowField, scale_px: f32) -> ColorImage {
+    FlowColorTable::shared().picture(flow, scale_px)
 }
 
 /// A picture as JPEG bytes.
