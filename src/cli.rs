@@ -982,6 +982,29 @@ impl PipelineArgs {
     /// These settings as command-line flags, for the stage processes that
     /// `process --processes` starts (they must run with the parent's settings).
     pub fn to_cli_args(&self) -> Vec<String> {
+        let mut a = self.shaping_args(|m| m.to_string_lossy().into_owned());
+        if let Some(t) = self.threads {
+            a.extend(["--threads".into(), t.to_string()]);
+        }
+        a.extend(["--stall-timeout-s".into(), self.stall_timeout_s.to_string()]);
+        a
+    }
+
+    /// The settings that shape the output, as arguments (for its provenance record):
+    /// [`PipelineArgs::to_cli_args`] without the ones that change only how it runs
+    /// (threads, watchdog), the model by its file name (its hash is recorded beside).
+    pub fn output_config_args(&self) -> Vec<String> {
+        self.shaping_args(|m| {
+            m.file_name()
+                .unwrap_or(m.as_os_str())
+                .to_string_lossy()
+                .into_owned()
+        })
+    }
+
+    /// The flags of every setting that changes the output, the model file as
+    /// `model_arg` names it.
+    fn shaping_args(&self, model_arg: impl Fn(&std::path::Path) -> String) -> Vec<String> {
         let mut a = vec![
             "--flow".into(),
             value_name(&self.flow),
@@ -1028,7 +1051,7 @@ impl PipelineArgs {
             }
         }
         if let Some(m) = &self.model {
-            a.extend(["--model".into(), m.to_string_lossy().into_owned()]);
+            a.extend(["--model".into(), model_arg(m)]);
         }
         if self.no_rigidity_check {
             a.push("--no-rigidity-check".into());
@@ -1039,39 +1062,10 @@ impl PipelineArgs {
         if self.no_dense_alignment {
             a.push("--no-dense-alignment".into());
         }
-        if let Some(t) = self.threads {
-            a.extend(["--threads".into(), t.to_string()]);
-        }
-        a.extend(["--stall-timeout-s".into(), self.stall_timeout_s.to_string()]);
         a.extend(["--outputs".into(), self.outputs.to_string()]);
         if let Some(n) = self.point_stride {
             a.extend(["--point-stride".into(), n.to_string()]);
         }
         a
-    }
-
-    /// The settings that shape the output, as arguments (for its provenance record):
-    /// [`PipelineArgs::to_cli_args`] without the ones that change only how it runs
-    /// (threads, watchdog), the model by its file name (its hash is recorded beside).
-    pub fn output_config_args(&self) -> Vec<String> {
-        let mut out = Vec::new();
-        let mut args = self.to_cli_args().into_iter();
-        while let Some(flag) = args.next() {
-            match flag.as_str() {
-                "--threads" | "--stall-timeout-s" => {
-                    args.next();
-                }
-                "--model" => {
-                    let path = args.next().unwrap_or_default();
-                    let name = std::path::Path::new(&path)
-                        .file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or(path);
-                    out.extend([flag, name]);
-                }
-                _ => out.push(flag),
-            }
-        }
-        out
     }
 }
