@@ -102,15 +102,16 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         (Some(log), Some(streams)) => super::process::color_frame_id(log, streams),
         _ => crate::import::CAMERA_FRAME.to_string(),
     };
-    let input_hash = match &from {
-        Some(path) if args.output.is_some() => Some(super::process::InputHash::start(path, &stop)),
-        _ => {
+    let input_hash = match (&from, args.output.is_some()) {
+        (Some(path), true) => Some(super::process::InputHash::start(path, &stop)),
+        (None, _) => {
             provenance.set(
                 crate::outputs::provenance::keys::INPUT,
                 format!("listen:{}", args.run_id),
             );
             None
         }
+        (Some(_), false) => None,
     };
     let mut writer = args
         .output
