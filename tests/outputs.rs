@@ -29,20 +29,11 @@ const DEFAULT_TOPICS: [&str; 7] = [
 
 /// scripts/check_outputs.py's view of `out` (and of `input`'s hash).
 fn check(out: &Path, input: &Path) -> Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_outputs.py");
-    let run = Command::new(python())
-        .arg(&script)
-        .arg(out)
-        .arg(input)
-        .output()
-        .expect("run check_outputs.py");
-    assert!(
-        run.status.success(),
-        "check_outputs.py {}: {}",
-        out.display(),
-        String::from_utf8_lossy(&run.stderr)
-    );
-    serde_json::from_slice(&run.stdout).expect("check_outputs.py JSON")
+    script_json(
+        python(),
+        "check_outputs.py",
+        &[out.as_os_str(), input.as_os_str()],
+    )
 }
 
 fn topic_names(v: &Value) -> Vec<String> {

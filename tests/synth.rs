@@ -100,18 +100,7 @@ fn python_check_confirms_exactness_and_the_high_bucket() {
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("h.mcap");
     synth(&log, "high", "5", "6", &[]);
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_synth.py");
-    let out = std::process::Command::new(python())
-        .arg(script)
-        .arg(&log)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = script_json(python(), "check_synth.py", &[log.as_os_str()]);
     assert!(v["static_median_px"].as_f64().unwrap() < 0.01, "{v}");
     assert!(v["moving_median_px"].as_f64().unwrap() > 0.1, "{v}");
     assert!(v["non_rigid_mean"].as_f64().unwrap() > 0.40, "{v}");

@@ -2,6 +2,7 @@
 //! folder, and the Python venv with Foxglove's MCAP reader.
 #![allow(dead_code)]
 
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -181,19 +182,31 @@ pub fn synth_ok(
 /// Per-pair rigid fractions (and box shares with `regions`) of an output, read by
 /// scripts/score_rigidity.py.
 pub fn score(out: &Path, regions: Option<(&Path, &str)>) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/score_rigidity.py");
-    let mut cmd = std::process::Command::new(python());
-    cmd.arg(&script).arg(out);
+    let mut args = vec![out.as_os_str()];
     if let Some((file, scene)) = regions {
-        cmd.arg("--regions").arg(file).arg(scene);
+        args.extend([OsStr::new("--regions"), file.as_os_str(), OsStr::new(scene)]);
     }
-    let run = cmd.output().expect("run score_rigidity.py");
+    script_json(python(), "score_rigidity.py", &args)
+}
+
+/// Runs `scripts/SCRIPT ARGS` with `python` and returns the JSON it prints on stdout,
+/// failing the test (with the script's stderr) if it fails.
+pub fn script_json(python: &Path, script: &str, args: &[&OsStr]) -> serde_json::Value {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scripts")
+        .join(script);
+    let run = Command::new(python)
+        .arg(&path)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("run scripts/{script}: {e}"));
     assert!(
         run.status.success(),
-        "{}",
+        "scripts/{script} {args:?} failed:\n{}",
         String::from_utf8_lossy(&run.stderr)
     );
-    serde_json::from_slice(&run.stdout).expect("score_rigidity.py JSON")
+    serde_json::from_slice(&run.stdout)
+        .unwrap_or_else(|e| panic!("scripts/{script} {args:?} printed no JSON: {e}"))
 }
 
 /// The per-pair figures under `key` of a [`score`] report.
@@ -308,17 +321,5 @@ pub fn rerun_python() -> &'static Path {
 
 /// scripts/read_rrd.py's JSON summary of a Rerun recording (read with the Rerun SDK).
 pub fn read_rrd(rrd: &Path) -> serde_json::Value {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/read_rrd.py");
-    let out = Command::new(rerun_python())
-        .arg(&script)
-        .arg(rrd)
-        .output()
-        .expect("run scripts/read_rrd.py");
-    assert!(
-        out.status.success(),
-        "read_rrd.py failed on {}:\n{}",
-        rrd.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("read_rrd.py prints JSON")
+    script_json(rerun_python(), "read_rrd.py", &[rrd.as_os_str()])
 }
