@@ -1,5 +1,5 @@
-//! The recording of a run's pairs on a thread of its own, at the lowest CPU priority, so
-//! that recording costs the run as little time as possible. The sink (which writes the
+//! The recording of a run's pairs on a thread of its own, at the lowest CPU priority
+//! (`SCHED_IDLE`), so that recording costs the run as little time as possible. The sink (which writes the
 //! output log) hands a pair over and goes on; the recording thread, and the threads Rerun
 //! starts from it (its batcher and file writer inherit the priority), work when the
 //! pipeline leaves a core idle (its stages wait on each other), rather than taking time
@@ -26,15 +26,22 @@ pub struct BackgroundRecorder {
     thread: Option<JoinHandle<Result<Recorder, VizError>>>,
 }
 
-/// Lowers the calling thread's CPU priority to the least (nice 19). Threads it starts
-/// inherit it. Best effort: where it is refused the recording only competes as before.
+/// Lowers the calling thread's CPU priority to the least: the `SCHED_IDLE` policy, which
+/// runs only on a core no other thread wants (a nice-19 thread still takes about 1.5 % of
+/// a busy core and delays the stages it shares a core with); nice 19 where that is
+/// refused. Threads it starts inherit it. Best effort: where both are refused the
+/// recording only competes as before.
 fn lowest_priority() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: setpriority on the calling thread's own id (Linux's nice is per thread)
-    // changes only its scheduling weight; a refusal is reported by the return value.
+    // SAFETY: sched_setscheduler and setpriority on the calling thread's own id (Linux's
+    // policy and nice are per thread) change only its scheduling; a refusal is reported
+    // by the return value, and the parameter outlives the call.
     unsafe {
-        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
-        libc::setpriority(libc::PRIO_PROCESS, tid, 19);
+        let tid = libc::syscall(libc::SYS_gettid) as libc::pid_t;
+        let param = libc::sched_param { sched_priority: 0 };
+        if libc::sched_setscheduler(tid, libc::SCHED_IDLE, &param) != 0 {
+            libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
+        }
     }
 }
 
@@ -61,6 +68,9 @@ impl BackgroundRecorder {
                     }
                 };
                 let _ = opened_tx.send(Ok(()));
+                // While the run reads and matches its first pair: the colour table the
+                // flow pictures need, built here rather than on the first pair's time.
+                super::images::FlowColorTable::shared();
                 for (pair, frame0, ms) in queue {
                     let view = PairView::from_pair_msg(&pair, frame0.as_ref(), &ms);
                     if let Err(e) = recorder.log_pair(&view) {

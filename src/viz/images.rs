@@ -126,24 +126,48 @@ fn is_known(f: &[f32; 2]) -> bool {
 
 /// The shared colour-wheel scale of a pair's flows: the largest known magnitude among
 /// them, pixels (1 when every vector is zero or unknown). Compares squared magnitudes
-/// and takes one square root (this runs over every pixel of three flows a pair), in a
-/// branch-free loop the compiler vectorises.
+/// and takes one square root (this runs over every pixel of three flows a pair), with
+/// [`LANES`] running maxima written as compare-and-select, which the compiler turns into
+/// vector instructions (`f32::max` keeps NaN rules that stop it from doing so).
 pub fn flow_scale(flows: &[&FlowField]) -> f32 {
-    let mut m2 = 0.0f32;
+    // Known as in `is_known`, with `&` rather than `&&`: no branch in the loop.
+    let squared = |v: &[f32; 2]| {
+        let known = (v[0].abs() <= UNKNOWN_FLOW_THRESHOLD) & (v[1].abs() <= UNKNOWN_FLOW_THRESHOLD);
+        let s = v[0] * v[0] + v[1] * v[1];
+        if known {
+            s
+        } else {
+            0.0
+        }
+    };
+    let mut lanes = [0.0f32; LANES];
     for f in flows {
-        for v in &f.data {
-            let known = is_known(v);
-            let s = v[0] * v[0] + v[1] * v[1];
-            m2 = m2.max(if known { s } else { 0.0 });
+        let chunks = f.data.chunks_exact(LANES);
+        let rest = chunks.remainder();
+        for chunk in chunks {
+            for (m2, v) in lanes.iter_mut().zip(chunk) {
+                let s = squared(v);
+                *m2 = if s > *m2 { s } else { *m2 };
+            }
+        }
+        for (m2, v) in lanes.iter_mut().zip(rest) {
+            let s = squared(v);
+            *m2 = if s > *m2 { s } else { *m2 };
         }
     }
-    let m = m2.sqrt();
+    let m = lanes
+        .iter()
+        .fold(0.0f32, |a, &b| if b > a { b } else { a })
+        .sqrt();
     if m > 0.0 && m.is_finite() {
         m
     } else {
         1.0
     }
 }
+
+/// Running maxima [`flow_scale`] keeps side by side.
+const LANES: usize = 16;
 
 /// A flow as a colour-wheel picture saturating at `max_magnitude_px` (exact, per pixel).
 pub fn flow_picture(flow: &FlowField, max_magnitude_px: f32) -> ColorImage {
@@ -177,16 +201,17 @@ impl Default for FlowColorTable {
 }
 
 impl FlowColorTable {
-    /// The table of this process, built on first use (by the thread that first needs it,
-    /// e.g. the recording's, not the run's start).
+    /// The table of this process, built on first use by the thread that first needs it
+    /// (the recording thread builds it before its first pair).
     pub fn shared() -> &'static FlowColorTable {
         static TABLE: std::sync::OnceLock<FlowColorTable> = std::sync::OnceLock::new();
         TABLE.get_or_init(FlowColorTable::new)
     }
 
-    /// Builds the table (about 400 000 wheel evaluations, once, rows in parallel).
+    /// Builds the table (about 400 000 wheel evaluations, ~20 ms, once). On the calling
+    /// thread alone, so that a recording thread at the lowest priority builds it in time
+    /// the run leaves idle.
     pub fn new() -> Self {
-        use rayon::prelude::*;
         let grid: Vec<[f32; 2]> = (0..SIDE * SIDE)
             .map(|i| {
                 let (x, y) = (i % SIDE, i / SIDE);
@@ -205,18 +230,14 @@ impl FlowColorTable {
                 }
             })
             .collect();
-        let colors = grid
-            .par_chunks(SIDE)
-            .flat_map_iter(|row| {
-                let row = Plane {
-                    width: SIDE,
-                    height: 1,
-                    data: row.to_vec(),
-                };
-                flow_to_color(&row, Some(1.0)).data
-            })
-            .collect();
-        Self { colors }
+        let grid = Plane {
+            width: SIDE,
+            height: SIDE,
+            data: grid,
+        };
+        Self {
+            colors: flow_to_color(&grid, Some(1.0)).data,
+        }
     }
 
     #[inline]
@@ -308,6 +329,15 @@ mod tests {
         assert_eq!(flow_scale(&[&a, &b]), 6.0);
         let zero = FlowField::filled(2, 2, [0.0, 0.0]);
         assert_eq!(flow_scale(&[&zero]), 1.0);
+        // A flow longer than the running maxima, its largest vector in the vectorised part
+        // and unknown ones around it, and one in the remainder.
+        let mut long = FlowField::filled(7, 5, [1.0, 1.0]);
+        long.data[3] = [f32::NAN, 50.0];
+        long.data[4] = [0.0, -7.0];
+        long.data[5] = [f32::INFINITY, 0.0];
+        assert_eq!(flow_scale(&[&long]), 7.0);
+        long.data[34] = [-8.0, 0.0];
+        assert_eq!(flow_scale(&[&long]), 8.0);
         // At that scale a 6 px rightward vector is the wheel's pure red; 3 px is half-way
         // to white.
         let p = flow_picture(
