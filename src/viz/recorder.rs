@@ -25,6 +25,12 @@ const TRAJECTORY_POINTS: usize = 2048;
 
 const TRAJECTORY_RGB: [u8; 3] = [250, 200, 40];
 
+/// An entity's rows are handed on once they hold this many bytes (the SDK's default is
+/// 2 MiB or 200 ms): an image or cloud goes to the file writer with its own pair, in the
+/// time the run leaves idle, instead of piling up for the flush at the end of the run.
+/// The small rows (scalars, poses) still gather for 200 ms, so they stay few chunks.
+const BATCH_FLUSH_BYTES: u64 = 128 * 1024;
+
 /// How long `finish` waits for a viewer to take the last data.
 const GRPC_FLUSH_TIMEOUT: Duration = Duration::from_secs(60);
 
@@ -157,7 +163,18 @@ impl Recorder {
     /// The recording the flags ask for, or `None` when none of --rrd, --connect, --spawn
     /// was given. Sends the annotation context, the world's axes and the blueprint.
     pub fn from_args(args: &VizArgs, app_id: &'static str) -> Result<Option<Recorder>, VizError> {
-        let builder = RecordingStreamBuilder::new(app_id).enabled(true);
+        let batching = rerun::log::ChunkBatcherConfig {
+            flush_num_bytes: BATCH_FLUSH_BYTES,
+            ..rerun::log::ChunkBatcherConfig::DEFAULT
+        };
+        // The SDK's environment variables (RERUN_FLUSH_*) still take precedence.
+        let batching = batching.apply_env().map_err(|e| VizError::Sink {
+            sink: "the recording's batcher".into(),
+            detail: e.to_string(),
+        })?;
+        let builder = RecordingStreamBuilder::new(app_id)
+            .enabled(true)
+            .batcher_config(batching);
         let (rec, sink) = if let Some(path) = &args.rrd {
             let partial = partial_path(path);
             let sink = Sink::File {
@@ -546,6 +563,11 @@ impl Recorder {
         };
         flushed.map_err(|e| finish_err(e.to_string()))?;
         if let Sink::File { partial, path } = &sink {
+            // A recording the run replaces is removed first: renaming over an existing file
+            // makes ext4 (auto_da_alloc) write the whole new file out before the rename
+            // returns, tens of ms at the end of every run that overwrites its recording.
+            // The new file is complete either way; only the old one goes a moment earlier.
+            let _ = std::fs::remove_file(path);
             std::fs::rename(partial, path).map_err(|e| {
                 finish_err(format!(
                     "renaming {} to {}: {e}",
