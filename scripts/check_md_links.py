@@ -50,7 +50,7 @@ def links(path):
 
 
 def main(argv):
-    files = [Path(a) for a in argv] or (
+    files = [Path(a).resolve() for a in argv] or (
         [ROOT / "README.md", ROOT / "ARCHITECTURE.md", ROOT / "CONTRIBUTING.md"]
         + sorted((ROOT / "docs").glob("*.md"))
         + [ROOT / "models" / "README.md"]
