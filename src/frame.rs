@@ -2,7 +2,8 @@
 //!
 //! A [`Plane`] is a dense row-major image of one pixel type; the pipeline's planes are
 //! colour (`[u8; 3]`), depth in metres (`f32`, 0 = invalid), flow (`[f32; 2]`, pixels)
-//! and masks (`u8`). DESIGN.md's decode stage produces [`RgbdFrame`].
+//! and masks (`u8`). The source of ARCHITECTURE.md "The pipeline" produces
+//! [`RgbdFrame`].
 
 use crate::camera::Intrinsics;
 

@@ -4,7 +4,7 @@
 //! checkpoint folder of another run or a bad log is refused with a clear error; and the
 //! teacher works: adapting on a static room the network calls moving makes its own
 //! mask there static while it still finds movers. (The figures on held-out real pairs
-//! are in models/README.md, "Adaptation to a camera".)
+//! are in models/README.md, "Adaptation to your camera".)
 
 mod common;
 use common::*;

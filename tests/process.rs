@@ -163,7 +163,7 @@ fn dense_alignment_improves_the_flow_pose_and_is_off_with_oracle_flow() {
     assert!(run.stderr.contains("dense alignment kept 0,"));
 }
 
-/// With `--outputs all` the output holds every /rigidflow/* topic of DESIGN.md, one
+/// With `--outputs all` the output holds every /rigidflow/* topic of ARCHITECTURE.md, one
 /// message per pair, stamped with frame t's stamp, decodable by Foxglove's Python reader
 /// (PairStats included).
 #[test]

@@ -4,7 +4,7 @@
 //! independent reader (scripts/score_rigidity.py, Foxglove's MCAP reader).
 //!
 //! The bounds are what the method holds today with a margin, not the goals
-//! where those are not met yet (models/README.md, "Real recordings").
+//! where those are not met yet (models/README.md, "Limitations and known failures").
 
 mod common;
 use common::*;

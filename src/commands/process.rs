@@ -1,7 +1,7 @@
 //! `rigidflow process [IN.mcap] -o OUT.mcap`: every consecutive frame pair through the
 //! stage graph (src/pipeline/graph.rs: flow and rigidity concurrently, then pose and
-//! composition), written as the `/rigidflow/*` topics of DESIGN.md, one message per pair
-//! stamped with frame t's header stamp. Offline: nothing is dropped, and the output is
+//! composition), written as the `/rigidflow/*` topics of ARCHITECTURE.md, one message per
+//! pair stamped with frame t's header stamp. Offline: nothing is dropped, and the output is
 //! byte-identical whatever the transport or thread count. SIGINT/SIGTERM stop reading,
 //! finish the pairs in flight and close the output with its index (exit 3) within the
 //! watchdog's graces (src/pipeline/monitor.rs: 2 s); a second signal exits at once.

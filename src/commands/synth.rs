@@ -1,5 +1,6 @@
 //! `rigidflow synth`: a synthetic dynamic RGB-D sequence with exact ground truth, written
-//! in the input contract plus the ground-truth topics of DESIGN.md, or a training set.
+//! in the input contract plus the ground-truth topics of ARCHITECTURE.md, or a training
+//! set.
 
 use std::path::Path;
 

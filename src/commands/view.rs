@@ -1,6 +1,6 @@
 //! `rigidflow view OUT.mcap [--input IN.mcap] [--rrd OUT.rrd | --connect[=URL] | --spawn]`:
-//! turns a rigidflow output log (the `/rigidflow/*` topics of DESIGN.md, one message per
-//! topic and pair, stamped with frame t's stamp) into the Rerun recording that
+//! turns a rigidflow output log (the `/rigidflow/*` topics of ARCHITECTURE.md, one message
+//! per topic and pair, stamped with frame t's stamp) into the Rerun recording that
 //! `process --rrd` writes (`crate::viz`), afterwards. With `--input` (the log `process`
 //! read) frame t's colour, depth and intrinsics are added, so the frustum, the point
 //! cloud and the scene-flow arrows appear; without it the images, trajectory and stats.

@@ -162,7 +162,8 @@ impl DisParams {
 /// From this many pixels up (640 × 480), [`DisOpticalFlow::auto`] uses its `large`
 /// settings: the default pairs medium (half resolution) below with fast (quarter
 /// resolution) from here, so the finest searched level stays near 320 × 240 or less, and
-/// at 640 × 480 fast takes about a fifth of medium's time (README, "Optical flow").
+/// at 640 × 480 fast takes about a fifth of medium's time (docs/benchmarks.md, "Optical
+/// flow presets").
 pub const AUTO_LARGE_FROM_PIXELS: usize = 640 * 480;
 
 /// The DIS method: one parameter set, or one for small and one for large images.

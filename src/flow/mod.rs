@@ -1,4 +1,4 @@
-//! Optical flow (DESIGN.md "flow" stage).
+//! Optical flow (the flow stage of ARCHITECTURE.md "The pipeline").
 //!
 //! The paper's framework is "not tied to any particular algorithm" (Lv et al., ECCV 2018,
 //! section 4): every method implements [`OpticalFlow`]. The default method is DIS

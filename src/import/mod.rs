@@ -1,5 +1,5 @@
 //! Importers: folders of public RGB-D data sets (TUM RGB-D, MPI Sintel, Redwood/Open3D)
-//! turned into logs of the input contract (DESIGN.md "Data contract"): colour `Image`,
+//! turned into logs of the input contract (ARCHITECTURE.md "Data contract"): colour `Image`,
 //! depth `Image`, `CameraInfo`, and `/tf` camera poses when the folder has them.
 //!
 //! An importer parses the folder's index files into an [`ImportPlan`] (cheap, no pixels

@@ -1,6 +1,6 @@
-//! MCAP logs in and out (DESIGN.md "Data contract"): streaming reading, ROS 2 CDR message
-//! bodies, image decoding, RGB-D stream discovery and colour-depth association, and
-//! deterministic writing.
+//! MCAP logs in and out (ARCHITECTURE.md "Data contract"): streaming reading, ROS 2 CDR
+//! message bodies, image decoding, RGB-D stream discovery and colour-depth association,
+//! and deterministic writing.
 
 pub mod aux;
 pub mod drop_behind;

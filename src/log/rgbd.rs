@@ -1,8 +1,9 @@
-//! Finding the RGB-D stream in a log and turning it into [`RgbdFrame`]s (DESIGN.md
-//! "decode"): topics are found by schema and name (the RealSense ROS 2 names first, or
-//! the ones the user gives), colour and depth are associated by header stamp, nearest
-//! within a maximum difference, exactly as TUM's `associate.py` does (all candidate pairs
-//! sorted by |Δt|, taken greedily), and each pair is decoded with its camera intrinsics.
+//! Finding the RGB-D stream in a log and turning it into [`RgbdFrame`]s (the source of
+//! ARCHITECTURE.md "The pipeline"): topics are found by schema and name (the RealSense
+//! ROS 2 names first, or the ones the user gives), colour and depth are associated by
+//! header stamp, nearest within a maximum difference, exactly as TUM's `associate.py` does
+//! (all candidate pairs sorted by |Δt|, taken greedily), and each pair is decoded with its
+//! camera intrinsics.
 //!
 //! Reading is two streaming passes: [`scan`] reads headers only (counts, stamps,
 //! encodings, camera info; [`scan_input`] counts the topics that cannot be part of the

@@ -1,4 +1,4 @@
-//! Topic names and frame ids of rigidflow's data contract (DESIGN.md "Data contract").
+//! Topic names and frame ids of rigidflow's data contract (ARCHITECTURE.md "Data contract").
 
 /// Output: per pair, `mono8`, 255 = rigid (static scene), 0 = moving.
 pub const RIGIDITY: &str = "/rigidflow/rigidity";

@@ -1,5 +1,5 @@
 //! Which messages `process`, `live` and `stage` write per pair (`--outputs LIST`): each
-//! [`OutputKind`] is one topic of the data contract (ARCHITECTURE.md / DESIGN.md, "Data
+//! [`OutputKind`] is one topic of the data contract (ARCHITECTURE.md, "Data
 //! contract"). The default keeps what users come for at full precision (mask, camera
 //! motion, stats) plus the standard messages viewers draw (trajectory, point cloud,
 //! rigidity overlay); the dense float fields of equations 3-5 are a name away.

@@ -1,8 +1,8 @@
-//! The graph runner (DESIGN.md "The pipeline", issue 7): the source publishes frames, the
-//! flow and rigidity stages read them concurrently, the pose stage joins their results
-//! with the frames, and the sink gets the pairs in order. Every hop is a transport
-//! channel ([`Transport`]: iceoryx2 shared memory or in-process), so the same loops run
-//! in one process (threads) or one stage per process (`rigidflow stage`).
+//! The graph runner (ARCHITECTURE.md "The pipeline", issue 7): the source publishes frames,
+//! the flow and rigidity stages read them concurrently, the pose stage joins their results
+//! with the frames, and the sink gets the pairs in order. Every hop is a transport channel
+//! ([`Transport`]: iceoryx2 shared memory or in-process), so the same loops run in one
+//! process (threads) or one stage per process (`rigidflow stage`).
 //!
 //! ```text
 //!  source ─frames─┬─► flow ─flows─────┐

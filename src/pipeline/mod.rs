@@ -1,4 +1,4 @@
-//! The processing pipeline (DESIGN.md "The pipeline", issue 7): the stages as pure
+//! The processing pipeline (ARCHITECTURE.md "The pipeline", issue 7): the stages as pure
 //! functions of their inputs ([`pair`], [`stages`]), the messages between them ([`wire`]),
 //! the channels that carry them ([`transport`]: iceoryx2 or in-process) and the runner
 //! that joins them ([`graph`]). The same code runs in `process`, `live`, `stage`, the

@@ -1,5 +1,5 @@
-//! The stages of DESIGN.md "The pipeline" as plain structs with one `process` method over
-//! typed inputs: the graph runner, `rigidflow stage`, the tests and the benchmarks all
+//! The stages of ARCHITECTURE.md "The pipeline" as plain structs with one `process` method
+//! over typed inputs: the graph runner, `rigidflow stage`, the tests and the benchmarks all
 //! call these. No transport and no threads in here; a stage that reads ground truth from
 //! the log does so through the reader it was built with.
 //!

@@ -1,14 +1,14 @@
-//! The wire format of the stage pipeline (DESIGN.md "The pipeline"): a fixed `#[repr(C)]`
-//! [`SampleHeader`] (kind, sequence, stamps, plane layout, small scalars) followed by the
-//! raw planes of the message, back to back at 16-byte aligned offsets. No serialisation:
-//! a publisher writes its planes straight into a loaned shared-memory sample and a
-//! subscriber copies them out once (or borrows them in place through [`WireView`]).
+//! The wire format of the stage pipeline (ARCHITECTURE.md "Transports"): a fixed
+//! `#[repr(C)]` [`SampleHeader`] (kind, sequence, stamps, plane layout, small scalars)
+//! followed by the raw planes of the message, back to back at 16-byte aligned offsets. No
+//! serialisation: a publisher writes its planes straight into a loaned shared-memory sample
+//! and a subscriber copies them out once (or borrows them in place through [`WireView`]).
 //!
 //! Every decoder validates the whole header against the payload (checked arithmetic,
 //! sizes, a configurable limit) before it allocates or copies anything, so a corrupt or
 //! hostile sample gives a [`WireError`], never a panic (the header is a fuzz target of
 //! issue 9: see [`decode_any`]). Floating-point values travel as their bits, so a pose or
-//! a NaN residual arrives bit-identical whichever transport carried it (DESIGN.md
+//! a NaN residual arrives bit-identical whichever transport carried it (ARCHITECTURE.md
 //! "Determinism").
 
 use core::mem::MaybeUninit;

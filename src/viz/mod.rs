@@ -1,6 +1,6 @@
-//! Rerun logging (DESIGN.md "Inspection", issue 8): every stage's result of a frame pair
-//! on a timeline, as an `.rrd` file, streamed to a running viewer over gRPC, or to a
-//! viewer spawned for the purpose.
+//! Rerun logging (ARCHITECTURE.md "Inspection: Rerun recordings", issue 8): every stage's
+//! result of a frame pair on a timeline, as an `.rrd` file, streamed to a running viewer
+//! over gRPC, or to a viewer spawned for the purpose.
 //!
 //! The entity tree follows Rerun's conventions for RGB-D cameras:
 //!

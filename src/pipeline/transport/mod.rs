@@ -1,4 +1,4 @@
-//! The transport between pipeline stages (DESIGN.md "The pipeline", issue 7): typed
+//! The transport between pipeline stages (ARCHITECTURE.md "Transports", issue 7): typed
 //! publish-subscribe channels of [`Wire`] messages, either on iceoryx2 shared memory
 //! ([`shm`], the default: zero-copy between threads and processes) or in process
 //! ([`local`], crossbeam channels: tests and single-process use). Both carry the same
