@@ -19,7 +19,7 @@ use crate::pipeline::pair::PoseMethod;
 /// Run without a command to run the main job on the built-in sample.
 ///
 /// Exit codes: 0 ok, 1 error, 2 bad arguments, 3 finished with data loss (a damaged
-/// input was read up to the damage).
+/// input read up to the damage, an interrupted run, a stage that failed or died).
 #[derive(Debug, Parser)]
 #[command(
     name = "rigidflow",
@@ -29,7 +29,7 @@ use crate::pipeline::pair::PoseMethod;
     propagate_version = true
 )]
 pub struct Cli {
-    /// What to do; without one, the built-in sample is inspected.
+    /// What to do; without one, the built-in sample is processed.
     #[command(subcommand)]
     pub command: Option<Command>,
     /// Largest record, decompressed chunk or decoded image a log may make rigidflow
@@ -327,9 +327,9 @@ pub enum FlowArg {
 /// OpenCV's DIS presets, or a choice between two of them by image size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum DisPresetArg {
-    /// Medium below 640×480 pixels, fast from 640×480 up: at 640×480 fast takes a fifth
-    /// of medium's time for the same camera motion after the dense alignment, with about
-    /// twice medium's optical-flow error (README, "Optical flow")
+    /// Medium below 640×480 pixels, fast from 640×480 up: fast costs much less time and,
+    /// after the dense alignment, gives about the same camera motion; medium gives the
+    /// better optical flow (docs/processing.md, "Optical flow")
     Auto,
     /// Quarter resolution, 12 iterations, no variational refinement.
     Ultrafast,
@@ -489,18 +489,16 @@ pub struct PipelineArgs {
     /// the first camera motion, no second refinement, and no calibrated decision (by
     /// default a solve on every pixel replaces the masked one where it explains the
     /// image and the network's moving pixels within the flow's own error, and moving
-    /// regions the final motion explains are static; models/README.md, "Real
-    /// recordings").
+    /// regions the final motion explains are static; docs/processing.md, "Real
+    /// sensors").
     #[arg(long)]
     pub no_rigidity_check: bool,
     /// Use the RTN masks as thresholded, without moving their boundaries to the depth
     /// edges of frame t (a guided filter on inverse depth; moving regions smaller than a
     /// third of its window stay as they are). The network's mask is blurred at its own
     /// input size (128x96); the filter removes the halo it leaves around moving objects.
-    /// It sharpens the output mask (mean IoU on 24 held-out synth `high` logs
-    /// 0.72 → 0.83, mid 0.71 → 0.80, low unchanged) and the mask the geometric check
-    /// starts from after the first camera-motion estimate (EF EPE 0.287 → 0.278 px on
-    /// those logs).
+    /// It sharpens the output mask and the mask the geometric check starts from after the
+    /// first camera-motion estimate.
     #[arg(long)]
     pub no_depth_guide: bool,
     /// The output mask calls a pixel rigid where the RTN is at least this sure of it
@@ -512,18 +510,16 @@ pub struct PipelineArgs {
     pub rigid_probability: f64,
     /// Draw the output mask from one more RTN pass, frame t → t+1 at this network input
     /// size (e.g. 256x192; the shipped model's own is 128x96): masks that follow the moving
-    /// objects more closely and find small ones (mean IoU on held-out synth logs with the
-    /// depth guide: high 0.85 → 0.89, mid 0.80 → 0.87, low 0.51 → 0.66), for about 40 %
-    /// more CPU per pair at 256x192. The camera motion does not change: it keeps the
-    /// model's size.
+    /// objects more closely and find small ones, for the CPU time of that larger pass. The
+    /// camera motion does not change: it keeps the model's size.
     #[arg(long, value_name = "WxH", value_parser = parse_size)]
     pub rtn_output_size: Option<(usize, usize)>,
     /// End with the flow-based camera motion, as the paper does: no dense RGB-D alignment
     /// of the rigid region (photometric and depth error, Tukey-weighted, coarse to fine)
     /// after it. The alignment corrects the pose where the optical flow of the static
     /// scene is poor; its pose is kept only when it explains the images better. It is off
-    /// with `--flow gt`: oracle flow is exact, and the alignment's own floor (about 0.5 mm
-    /// and 0.01° on rendered, aliased images) would only add error.
+    /// with `--flow gt`: oracle flow is exact, and the alignment's own floor on rendered,
+    /// aliased images would only add error.
     #[arg(long)]
     pub no_dense_alignment: bool,
     /// Camera-motion estimator: the refinement of section 4.2, the 3-point RANSAC baseline,
@@ -542,8 +538,8 @@ pub struct PipelineArgs {
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
     /// What to write per pair: names and groups, comma-separated; `-NAME` takes one out
-    /// (`default,scene_flow`, `all,-images`; README "Outputs" gives what each costs in MB
-    /// a pair). Default: `rigidity` (mono8 mask, exact), `camera_motion`
+    /// (`default,scene_flow`, `all,-images`; docs/outputs.md gives what each costs a
+    /// pair). Default: `rigidity` (mono8 mask, exact), `camera_motion`
     /// (TransformStamped C1), `stats` (PairStats), `tf` (the trajectory world → camera on
     /// /tf), `camera_info` (for viewers to place the images), `points` (PointCloud2 of
     /// frame t: x, y, z, scene flow, rigid; see --point-stride) and `rigidity_image` (JPEG
@@ -593,8 +589,7 @@ pub struct ProcessArgs {
     #[command(flatten)]
     pub intrinsics: IntrinsicsArgs,
     /// Chunk compression of the output. lz4 by default: the float motion fields hardly
-    /// compress (zstd's files are about 9 % smaller at 640×480), and lz4 writes a pair
-    /// in about a third of zstd's CPU time.
+    /// compress, so zstd's smaller files cost more CPU time to write than they save.
     #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
     pub compression: OutputCompression,
     /// Do nothing when OUT already holds a complete run of this input with these
@@ -638,9 +633,7 @@ pub struct LiveArgs {
     pub compression: OutputCompression,
     /// Pairs in the graph at once. 1: each pair has the cores to itself (the lowest
     /// latency); 2: the flow and rigidity of one pair overlap the pose stage of the one
-    /// before (more pairs done, each later). At 30 fps with -o on 2 cores, 640×480: 1
-    /// gives p50 60-81 ms and 32-41 of 90 pairs, 2 gives 120-131 ms and 41-46; 320×240:
-    /// 27-30 ms and 65-74 pairs, against 28-56 ms and 79-90.
+    /// before (more pairs done, each later; docs/benchmarks.md, "Live latency").
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub pairs_in_flight: u8,
     /// Stage settings (the transport is always iceoryx2 with --listen).
