@@ -10,8 +10,8 @@ use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
 use super::camera_path::CameraZone;
-use super::scene::{Lighting, Part, Placement, Scene};
-use super::shape::ShapeKind;
+use super::scene::{Lighting, Part, Scene};
+use super::shape::{Placement, ShapeKind};
 use super::texture::{random_material, MaterialUse};
 
 /// Room extent and the regions the rest of the generator needs.

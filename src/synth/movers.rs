@@ -8,8 +8,7 @@ use std::f64::consts::{PI, TAU};
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
-use super::scene::Placement;
-use super::shape::ShapeKind;
+use super::shape::{Placement, ShapeKind};
 
 /// Motion time with optional pauses: moves during `move_fraction` of every
 /// `period_s` with a smooth start and stop, holds still for the rest.

@@ -5,8 +5,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::scene::Placement;
-use super::shape::{intersect, Face, ShapeKind};
+use super::shape::{intersect, Face, Placement, ShapeKind};
 use crate::camera::{Intrinsics, Se3};
 
 /// Hits closer than this to the camera are ignored (a near clipping plane), metres.

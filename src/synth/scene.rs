@@ -2,34 +2,11 @@
 //! materials and lights. An object's pose is a function of time, so the scene at any
 //! frame is exact and so is the motion of every surface point between frames.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
 use super::movers::{Figure, RigidMover};
-use super::shape::ShapeKind;
+use super::shape::{Placement, ShapeKind};
 use super::texture::{Material, Rgb};
-
-/// Where a canonical primitive is at one instant: world point = `rotation ·
-/// diag(half_extents) · c + translation` for a canonical point `c`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Placement {
-    /// Orientation (orthonormal).
-    pub rotation: Matrix3<f64>,
-    /// Centre in the world, metres.
-    pub translation: Vector3<f64>,
-    /// Half extents (semi-axes), metres.
-    pub half_extents: Vector3<f64>,
-}
-
-impl Placement {
-    /// An axis-aligned placement.
-    pub(crate) fn axis_aligned(center: Vector3<f64>, half_extents: Vector3<f64>) -> Self {
-        Self {
-            rotation: Matrix3::identity(),
-            translation: center,
-            half_extents,
-        }
-    }
-}
 
 /// One primitive of an object.
 #[derive(Clone, Copy, Debug, PartialEq)]

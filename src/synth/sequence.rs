@@ -18,9 +18,9 @@ use super::ground_truth::{flow_and_occlusion, rigidity_mask, MOVING};
 use super::populate::{populate, PresetParams};
 use super::raycast::{FrameGeometry, NO_HIT};
 use super::render::{render, RenderBuffers};
-use super::scene::{Lighting, Placement, Scene, ROOM};
+use super::scene::{Lighting, Scene, ROOM};
 use super::sensor_colour::sensor_colour;
-use super::shape::ShapeKind;
+use super::shape::{Placement, ShapeKind};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, DepthImage, FlowField, Mask};
 

@@ -9,7 +9,7 @@
 //! every visible surface point the unique first hit of its ray: the property the exact
 //! visibility test of `ground_truth` relies on.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 /// The canonical shapes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -27,6 +27,29 @@ pub(crate) enum ShapeKind {
 /// Face index of a hit: for cuboids and rooms `2 * axis + (coordinate > 0)`, for
 /// cylinders 0 = mantle, 1 = bottom cap, 2 = top cap, for ellipsoids always 0.
 pub(crate) type Face = u8;
+
+/// Where a canonical primitive is at one instant: world point = `rotation ·
+/// diag(half_extents) · c + translation` for a canonical point `c`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Placement {
+    /// Orientation (orthonormal).
+    pub rotation: Matrix3<f64>,
+    /// Centre in the world, metres.
+    pub translation: Vector3<f64>,
+    /// Half extents (semi-axes), metres.
+    pub half_extents: Vector3<f64>,
+}
+
+impl Placement {
+    /// An axis-aligned placement.
+    pub(crate) fn axis_aligned(center: Vector3<f64>, half_extents: Vector3<f64>) -> Self {
+        Self {
+            rotation: Matrix3::identity(),
+            translation: center,
+            half_extents,
+        }
+    }
+}
 
 /// A ray hit in canonical coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
