@@ -10,9 +10,9 @@
 use std::time::Duration;
 
 use rigidflow::pipeline::graph::{GraphConfig, PAIRS};
-use rigidflow::pipeline::pair::rigid_ratio;
 use rigidflow::pipeline::transport::{Received, Transport};
 use rigidflow::pipeline::wire::PairMsg;
+use rigidflow::refine::pair::rigid_ratio;
 
 fn main() -> anyhow::Result<()> {
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);

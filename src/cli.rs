@@ -7,7 +7,7 @@ use clap::{Args, Parser, Subcommand};
 use crate::camera::Intrinsics;
 use crate::import::DepthEncoding;
 use crate::log::{OutputCompression, RgbdOptions};
-use crate::pipeline::pair::PoseMethod;
+use crate::refine::pair::PoseMethod;
 
 /// Per-pixel rigidity, camera motion and 3D scene flow from RGB-D logs.
 ///

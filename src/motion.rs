@@ -397,7 +397,7 @@ pub fn scene_flow(
 /// ([`on_depth_edge`]), unknown flow, a flow target outside frame t+1, without depth
 /// there, or on a depth edge of frame t+1 ([`straddles_depth_edge`]).
 /// The pipeline adds the pixels the forward-backward check calls occluded
-/// (`pipeline::pair`).
+/// (`refine::pair`).
 pub fn compose(
     intrinsics: &Intrinsics,
     depth0_m: &DepthImage,

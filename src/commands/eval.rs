@@ -22,7 +22,7 @@ use crate::log::aux::{AuxMessage, AuxReader};
 use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{topics, LogReader};
 use crate::motion;
-use crate::pipeline::pair::PoseMethod;
+use crate::refine::pair::PoseMethod;
 
 pub mod poses;
 

@@ -22,12 +22,12 @@ use crate::log::{topics, LogError, LogReader, LogWriter};
 pub use crate::outputs::Sources;
 use crate::outputs::{provenance, PairWriter, Provenance};
 use crate::pipeline::graph::{self, GraphConfig, PipelineError, RunReport, Stages};
-use crate::pipeline::pair::{PoseConfig, VerifyConfig};
 use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
 use crate::pipeline::transport::{shm, Transport};
 use crate::pipeline::wire::PairMsg;
 use crate::refine::depth_guide::DepthGuideConfig;
 use crate::refine::direct::DirectConfig;
+use crate::refine::pair::{PoseConfig, VerifyConfig};
 use crate::rtn::RtnModel;
 
 /// Runs `process`.
@@ -778,7 +778,7 @@ pub fn color_frame_id(log: &LogScan, streams: &crate::log::RgbdStreams) -> Strin
 mod tests {
     use super::*;
     use crate::cli::{Cli, Command};
-    use crate::pipeline::pair::DEFAULT_OUTPUT_RIGID_FROM;
+    use crate::refine::pair::DEFAULT_OUTPUT_RIGID_FROM;
     use clap::Parser;
 
     fn rigid_probability(extra: &[&str]) -> Result<f64, clap::Error> {

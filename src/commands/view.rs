@@ -20,7 +20,7 @@ use crate::log::rgbd::{scan_input, se3_of, RgbdReader};
 use crate::log::ros::{self, decode_cdr};
 use crate::log::{schema, topics, LogError, LogReader, MessageIter};
 use crate::motion::MotionFields;
-use crate::pipeline::pair::PairResult;
+use crate::refine::pair::PairResult;
 use crate::viz::{PairView, Recorder, VizArgs};
 
 /// `rigidflow view`.

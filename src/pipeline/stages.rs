@@ -11,13 +11,13 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use super::pair::{estimate_pair, PairInputs, PoseConfig};
 use super::wire::{FlowPairMsg, PairMsg, RigidityMsg, StageMs};
 use crate::camera::Se3;
 use crate::flow::PairFlow;
 use crate::frame::{Mask, RgbdFrame};
 use crate::log::aux::{AuxMessage, AuxReader};
 use crate::log::topics;
+use crate::refine::pair::{estimate_pair, PairInputs, PoseConfig};
 use crate::rtn::RtnModel;
 
 /// Why a stage could not process a pair. Every variant names the pair's stamp.

@@ -20,7 +20,7 @@ use thiserror::Error;
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{FlowField, Mask, Plane, RgbdFrame};
 use crate::motion::MotionFields;
-use crate::pipeline::pair::PairResult;
+use crate::refine::pair::PairResult;
 
 /// `b"RFLW"` read as a little-endian `u32`: the first field of every sample.
 pub const MAGIC: u32 = u32::from_le_bytes(*b"RFLW");

@@ -21,7 +21,7 @@
 //! `σ(x)² = σ_floor² + e(x)² / 2`, and a pixel is *explained* by a motion when its
 //! residual is within `k σ(x)` (k = 3.5: a static pixel fails with probability
 //! `exp(−k²/2)` ≈ 0.2 %); a pixel without depth when its flow lands on its epipolar
-//! segment ([`motion_residuals_px`]). The pose stage (`pipeline::pair`) compares motions
+//! segment ([`motion_residuals_px`]). The pose stage (`refine::pair`) compares motions
 //! by the pixels they explain ([`FlowUncertainty::compare_motions`]) and judges the
 //! output mask's moving regions as a whole ([`calibrated_rigidity`]): real static
 //! surfaces have heavier tails than the Rayleigh, slow movers lighter ones, so a region's

@@ -21,12 +21,17 @@
 //!   checks frame t+1's pixels and indexes the result with frame-t coordinates).
 //!
 //! The result is the camera motion C1: frame-t camera coordinates → frame-(t+1).
+//!
+//! [`pair`] is the whole pose of a frame pair as the pose stage runs it: this refinement
+//! (or a baseline), the checks and the dense alignment around it, and the composition of
+//! equations 3-5.
 
 pub mod depth_guide;
 pub mod direct;
 pub mod explained;
 pub mod gauss_newton;
 mod masks;
+pub mod pair;
 mod ransac;
 pub mod regions;
 pub mod sampling;

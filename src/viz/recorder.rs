@@ -16,8 +16,8 @@ use super::trajectory::{relative_to_first, CameraTrajectory};
 use super::{paths, VizArgs, VizError};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, FlowField, Mask, Plane, RgbdFrame};
-use crate::pipeline::pair::{rigid_ratio, PairResult};
 use crate::pipeline::wire::StageMs;
+use crate::refine::pair::{rigid_ratio, PairResult};
 
 /// The colour of the camera's trajectory line (neither class colour: it is no point).
 /// Most positions the trajectory strip holds (older ones are thinned beyond it).

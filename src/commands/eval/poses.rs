@@ -20,8 +20,8 @@ use crate::eval::{
 use crate::log::aux::{AuxMessage, AuxReader};
 use crate::log::rgbd::{LogScan, StampedTransform};
 use crate::log::{topics, LogReader};
-use crate::pipeline::pair::PoseMethod;
 use crate::refine::is_rigid;
+use crate::refine::pair::PoseMethod;
 
 /// The `kind` of a pose-only report in its JSON.
 pub const KIND: &str = "poses";
