@@ -234,7 +234,7 @@ fn oracle_mode_without_ground_truth_is_a_clear_error() {
 /// (measured: 1.35-1.65 mm flow-only, 0.21-0.45 mm with the alignment).
 #[test]
 fn redwood_camera_motion_matches_the_trajectory() {
-    use rigidflow::log::aux::{AuxMessage, AuxReader};
+    use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
     use rigidflow::log::{rgbd::scan, topics, LogReader};
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("rw.mcap");
@@ -292,7 +292,7 @@ fn redwood_camera_motion_matches_the_trajectory() {
 /// the ground-truth optical flow to < 0.01 px (a static pixel moves only with the camera).
 #[test]
 fn oracle_ego_motion_flow_equals_the_true_flow_on_static_pixels() {
-    use rigidflow::log::aux::{AuxMessage, AuxReader};
+    use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
     use rigidflow::log::{rgbd::scan, topics, LogReader};
     let dir = tempfile::tempdir().unwrap();
     let (gt, out) = (dir.path().join("m.mcap"), dir.path().join("o.mcap"));

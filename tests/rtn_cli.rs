@@ -222,7 +222,7 @@ fn sharper_masks_and_the_pose() {
 /// stats name the method; and it is refused without the network.
 #[test]
 fn the_network_pose_alone() {
-    use rigidflow::log::aux::{AuxMessage, AuxReader};
+    use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
     use rigidflow::log::rgbd::{scan, RgbdOptions, RgbdReader};
     use rigidflow::log::{topics, LogReader};
     use rigidflow::rtn::RtnModel;

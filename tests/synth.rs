@@ -6,7 +6,7 @@ use common::*;
 use std::path::Path;
 
 use rigidflow::camera::Se3;
-use rigidflow::log::aux::{AuxMessage, AuxReader};
+use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
 use rigidflow::log::rgbd::{scan, RgbdReader};
 use rigidflow::log::{topics, LogReader, RgbdOptions};
 

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 
 use rigidflow::camera::Se3;
-use rigidflow::log::aux::{AuxMessage, AuxReader};
+use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
 use rigidflow::log::rgbd::{scan, RgbdReader};
 use rigidflow::log::{topics, LogReader};
 use serde_json::Value;

@@ -18,7 +18,7 @@ use super::Outcome;
 use crate::cli::EvalArgs;
 use crate::eval::{end_point_error, relative_pose_error, rigidity_score};
 use crate::frame::{FlowField, Mask, RgbdFrame};
-use crate::log::aux::{AuxMessage, AuxReader};
+use crate::log::auxiliary::{AuxMessage, AuxReader};
 use crate::log::rgbd::{scan, RgbdReader};
 use crate::log::{topics, LogReader};
 use crate::motion;

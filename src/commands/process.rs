@@ -15,8 +15,9 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::{FlowArg, PipelineArgs, ProcessArgs, RigidityArg, TransportArg};
+use crate::flow::ground_truth::GroundTruthFlow;
 use crate::flow::PairFlow;
-use crate::log::aux::{AuxReader, GroundTruthFlow};
+use crate::log::auxiliary::AuxReader;
 use crate::log::rgbd::{scan_input, LogScan, RgbdReader};
 use crate::log::{topics, LogError, LogReader, LogWriter};
 pub use crate::outputs::Sources;

@@ -5,8 +5,9 @@
 //! (Kroeger et al., "Fast Optical Flow using Dense Inverse Search", ECCV 2016) with its
 //! variational refinement, following OpenCV's `DISOpticalFlow` ([`dis`],
 //! [`variational`]). Beside it: forward-backward consistency (paper section 4.2,
-//! [`consistency`]), Middlebury `.flo` I/O ([`flo`]) and the Middlebury colour coding
-//! ([`color_wheel`]).
+//! [`consistency`]), Middlebury `.flo` I/O ([`flo`]), the Middlebury colour coding
+//! ([`color_wheel`]) and the ground truth a log carries as a flow source
+//! ([`ground_truth`]).
 
 pub mod color_wheel;
 pub mod consistency;
@@ -14,6 +15,7 @@ mod densify;
 pub mod dis;
 pub mod flo;
 pub(crate) mod gray;
+pub mod ground_truth;
 mod par;
 mod patch_search;
 mod simd;
@@ -106,7 +108,7 @@ pub enum FlowError {
 
 /// Where the pipeline gets a pair's flow from: any [`OpticalFlow`] method, computed
 /// from the colour images in both directions, or the ground truth a log carries
-/// (`crate::log::aux::GroundTruthFlow`), which needs the frames' stamps — hence frames,
+/// ([`ground_truth::GroundTruthFlow`]), which needs the frames' stamps — hence frames,
 /// not images, in and `&mut self` for sources that read as they go.
 pub trait PairFlow: Send {
     /// Forward (t → t+1) and backward (t+1 → t) flow of the pair.

@@ -2,7 +2,7 @@
 //! message bodies, image decoding, RGB-D stream discovery and colour-depth association,
 //! and deterministic writing.
 
-pub mod aux;
+pub mod auxiliary;
 pub mod drop_behind;
 pub mod image;
 pub mod reader;

@@ -15,7 +15,7 @@ use super::wire::{FlowPairMsg, PairMsg, RigidityMsg, StageMs};
 use crate::camera::Se3;
 use crate::flow::PairFlow;
 use crate::frame::{Mask, RgbdFrame};
-use crate::log::aux::{AuxMessage, AuxReader};
+use crate::log::auxiliary::{AuxMessage, AuxReader};
 use crate::log::topics;
 use crate::refine::pair::{estimate_pair, PairInputs, PoseConfig};
 use crate::rtn::RtnModel;

@@ -17,7 +17,7 @@ use crate::eval::{
     compose_motions, relative_pose_error, summarize_windows, window_errors, PoseTrack,
     RelativePoseError, TrajectoryFrame, DEFAULT_MAX_GAP_NS, DEFAULT_MAX_OUTSIDE_NS,
 };
-use crate::log::aux::{AuxMessage, AuxReader};
+use crate::log::auxiliary::{AuxMessage, AuxReader};
 use crate::log::rgbd::{LogScan, StampedTransform};
 use crate::log::{topics, LogReader};
 use crate::refine::is_rigid;
