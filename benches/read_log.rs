@@ -11,7 +11,8 @@ use std::time::Instant;
 
 use rigidflow::camera::Intrinsics;
 use rigidflow::frame::Plane;
-use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::rgbd::RgbdReader;
+use rigidflow::log::scan::scan;
 use rigidflow::log::{LogReader, LogWriter, OutputCompression, RgbdOptions};
 
 fn peak_rss_mb() -> f64 {

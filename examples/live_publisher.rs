@@ -12,7 +12,8 @@
 use std::time::{Duration, Instant};
 
 use rigidflow::frame::RgbdFrame;
-use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::rgbd::RgbdReader;
+use rigidflow::log::scan::scan;
 use rigidflow::log::{LogReader, RgbdOptions};
 use rigidflow::pipeline::graph::GraphConfig;
 use rigidflow::pipeline::transport::Transport;

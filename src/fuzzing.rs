@@ -91,7 +91,7 @@ fn read_log(path: &Path) {
     let Ok(reader) = LogReader::open(path) else {
         return;
     };
-    let Ok(log) = crate::log::rgbd::scan(&reader, |_| {}) else {
+    let Ok(log) = crate::log::scan::scan(&reader, |_| {}) else {
         return;
     };
     let Ok(streams) = log.rgbd_streams(path, &RgbdOptions::default()) else {

@@ -8,9 +8,11 @@ use std::path::Path;
 
 use rigidflow::camera::Intrinsics;
 use rigidflow::frame::Plane;
+use rigidflow::log::discovery::scan_input;
 use rigidflow::log::reader::ReadMode;
-use rigidflow::log::rgbd::{scan, scan_input, RgbdReader};
+use rigidflow::log::rgbd::RgbdReader;
 use rigidflow::log::ros::{Header, Image, Time};
+use rigidflow::log::scan::scan;
 use rigidflow::log::{schema, LogReader, LogWriter, OutputCompression, RgbdOptions};
 
 fn frames(path: &Path, options: &RgbdOptions) -> Vec<rigidflow::frame::RgbdFrame> {
@@ -408,7 +410,7 @@ fn the_input_scan_counts_the_ground_truth_from_the_message_index() {
     assert!(counted.damage.is_none(), "{:?}", counted.damage);
     assert_eq!(counted.messages_read, full.messages_read);
     // Per topic: name, count, log-time range.
-    let shape = |s: &rigidflow::log::rgbd::LogScan| {
+    let shape = |s: &rigidflow::log::scan::LogScan| {
         s.topics
             .iter()
             .map(|t| (t.topic.clone(), t.message_count, t.log_time_range_ns))

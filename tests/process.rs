@@ -235,7 +235,7 @@ fn oracle_mode_without_ground_truth_is_a_clear_error() {
 #[test]
 fn redwood_camera_motion_matches_the_trajectory() {
     use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
-    use rigidflow::log::{rgbd::scan, topics, LogReader};
+    use rigidflow::log::{scan::scan, topics, LogReader};
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("rw.mcap");
     import_ok("redwood", "redwood-static", &log, &[]);
@@ -293,7 +293,7 @@ fn redwood_camera_motion_matches_the_trajectory() {
 #[test]
 fn oracle_ego_motion_flow_equals_the_true_flow_on_static_pixels() {
     use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
-    use rigidflow::log::{rgbd::scan, topics, LogReader};
+    use rigidflow::log::{scan::scan, topics, LogReader};
     let dir = tempfile::tempdir().unwrap();
     let (gt, out) = (dir.path().join("m.mcap"), dir.path().join("o.mcap"));
     synth(&gt, "mid", "31");

@@ -223,7 +223,9 @@ fn sharper_masks_and_the_pose() {
 #[test]
 fn the_network_pose_alone() {
     use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
-    use rigidflow::log::rgbd::{scan, RgbdOptions, RgbdReader};
+    use rigidflow::log::discovery::RgbdOptions;
+    use rigidflow::log::rgbd::RgbdReader;
+    use rigidflow::log::scan::scan;
     use rigidflow::log::{topics, LogReader};
     use rigidflow::rtn::RtnModel;
     let dir = tempfile::tempdir().unwrap();

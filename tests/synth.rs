@@ -7,7 +7,8 @@ use std::path::Path;
 
 use rigidflow::camera::Se3;
 use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
-use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::rgbd::RgbdReader;
+use rigidflow::log::scan::scan;
 use rigidflow::log::{topics, LogReader, RgbdOptions};
 
 fn synth(out: &Path, preset: &str, seed: &str, frames: &str, extra: &[&str]) {

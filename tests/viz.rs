@@ -11,7 +11,8 @@ use std::process::Command;
 
 use rigidflow::camera::Se3;
 use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
-use rigidflow::log::rgbd::{scan, RgbdReader};
+use rigidflow::log::rgbd::RgbdReader;
+use rigidflow::log::scan::scan;
 use rigidflow::log::{topics, LogReader};
 use serde_json::Value;
 

@@ -13,7 +13,8 @@ use super::process::{flow_stage, load_model, pose_stage, rigidity_stage, set_thr
 use super::Outcome;
 use crate::cli::{default_pipeline_args, AdaptArgs};
 use crate::frame::RgbdFrame;
-use crate::log::rgbd::{scan_input, RgbdReader};
+use crate::log::discovery::scan_input;
+use crate::log::rgbd::RgbdReader;
 use crate::log::{LogError, LogReader};
 use crate::rtn::adapt::{
     adapt_with, fingerprint, real_example, sidecar_path, sidecar_text, AdaptConfig, RealPair,

@@ -19,7 +19,8 @@ use crate::cli::EvalArgs;
 use crate::eval::{end_point_error, relative_pose_error, rigidity_score};
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::log::auxiliary::{AuxMessage, AuxReader};
-use crate::log::rgbd::{scan, RgbdReader};
+use crate::log::rgbd::RgbdReader;
+use crate::log::scan::scan;
 use crate::log::{topics, LogReader};
 use crate::motion;
 use crate::refine::pair::PoseMethod;
@@ -370,7 +371,7 @@ fn evaluate_synth_log(
     output: &std::path::Path,
     gt_path: &std::path::Path,
     gt_reader: &LogReader,
-    gt_scan: &crate::log::rgbd::LogScan,
+    gt_scan: &crate::log::scan::LogScan,
     stream: &crate::cli::StreamArgs,
 ) -> anyhow::Result<LogPairs> {
     let streams = gt_scan.rgbd_streams(gt_path, &stream.options(None))?;

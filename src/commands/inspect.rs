@@ -7,7 +7,8 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::InspectArgs;
-use crate::log::rgbd::{self, LogScan, RgbdStreams};
+use crate::log::discovery::RgbdStreams;
+use crate::log::scan::{self, LogScan};
 use crate::log::{LogReader, ReadMode, RgbdOptions};
 
 /// Runs `inspect`.
@@ -24,7 +25,7 @@ pub fn inspect_file(
 ) -> anyhow::Result<Outcome> {
     let reader = LogReader::open(path)?;
     let bar = super::progress_bar(reader.message_count_hint().unwrap_or(0), "scanning");
-    let scan = rgbd::scan(&reader, |n| bar.set_position(n))?;
+    let scan = scan::scan(&reader, |n| bar.set_position(n))?;
     bar.finish_and_clear();
     let streams = scan.rgbd_streams(path, options).map_err(|e| match e {
         crate::log::LogError::Content { detail, .. } => detail,

@@ -45,7 +45,7 @@ pub fn progress_bar(total: u64, what: &str) -> indicatif::ProgressBar {
 
 /// Reports the messages a scan skipped because they did not decode (at most five in
 /// full, then a count); returns whether there were any, i.e. whether data was lost.
-pub fn report_unreadable(scan: &crate::log::rgbd::LogScan) -> bool {
+pub fn report_unreadable(scan: &crate::log::scan::LogScan) -> bool {
     for line in scan.unreadable.iter().take(5) {
         eprintln!("rigidflow: skipped a message that does not decode: {line}");
     }

@@ -12,8 +12,8 @@ use clap::Parser;
 
 use super::Outcome;
 use crate::cli::{Cli, Command};
-use crate::log::rgbd::se3_of;
 use crate::log::ros::{self, decode_cdr};
+use crate::log::scan::se3_of;
 use crate::log::{topics, LogReader};
 
 /// The built-in sample log.

@@ -112,7 +112,7 @@ impl AuxReader {
             schema::TRANSFORM_STAMPED => {
                 let t: ros::TransformStamped = decode_cdr(body).map_err(|e| err(e.to_string()))?;
                 let s = stamp(t.header.stamp)?;
-                let pose = super::rgbd::se3_of(&t.transform)
+                let pose = super::scan::se3_of(&t.transform)
                     .ok_or_else(|| err("rotation is not a unit quaternion".to_string()))?;
                 Ok((s, AuxMessage::Transform(pose)))
             }

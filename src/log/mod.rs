@@ -3,19 +3,22 @@
 //! and deterministic writing.
 
 pub mod auxiliary;
+pub mod discovery;
 pub mod drop_behind;
 pub mod image;
 pub mod reader;
 pub mod rgbd;
 pub mod ros;
+pub mod scan;
 pub mod schema;
 pub mod topics;
 pub mod writer;
 
 use std::path::PathBuf;
 
+pub use discovery::{RgbdOptions, RgbdStreams};
 pub use reader::{max_record_bytes, set_max_record_bytes, LogReader, MessageIter, ReadMode};
-pub use rgbd::{RgbdOptions, RgbdReader, RgbdStreams};
+pub use rgbd::RgbdReader;
 pub use writer::{LogWriter, OutputCompression};
 
 /// Everything that can go wrong reading or writing a log; each names the file, and

@@ -18,7 +18,7 @@ use crate::eval::{
     RelativePoseError, TrajectoryFrame, DEFAULT_MAX_GAP_NS, DEFAULT_MAX_OUTSIDE_NS,
 };
 use crate::log::auxiliary::{AuxMessage, AuxReader};
-use crate::log::rgbd::{LogScan, StampedTransform};
+use crate::log::scan::{LogScan, StampedTransform};
 use crate::log::{topics, LogReader};
 use crate::refine::is_rigid;
 use crate::refine::pair::PoseMethod;
