@@ -10,7 +10,8 @@ prints one JSON document on stdout:
       "recordings": [{"application_id": ..., "recording_id": ...}],
       "blueprints": <number of blueprint stores>,
       "blueprint": {                   # the last blueprint store
-        "views": [{"class": "3D", "name": ..., "origin": ..., "contents": [...]}, ...],
+        "views": [{"class": "3D", "name": ..., "origin": ..., "contents": [...],
+                   "eye": {"position": [...], "look_target": [...], ...} or None}, ...],
         "time_panel": {"TimePanelBlueprint:timeline": ..., ...}
       },
       "entities": {
@@ -116,7 +117,7 @@ def blueprint_summary(reader):
     stores = reader.blueprints()
     if not stores:
         return None
-    views, contents, time_panel = {}, {}, {}
+    views, contents, eyes, time_panel = {}, {}, {}, {}
     for chunk in reader.stream(store=stores[-1]):
         batch = chunk.to_record_batch()
         cols = {n: batch.column(n).to_pylist() for n in batch.schema.names if ":" in n}
@@ -124,6 +125,8 @@ def blueprint_summary(reader):
         path = chunk.entity_path
         if path.startswith("/view/") and path.endswith("/ViewContents"):
             contents[path[: -len("/ViewContents")]] = last.get("ViewContents:query")
+        elif path.startswith("/view/") and path.endswith("/EyeControls3D"):
+            eyes[path[: -len("/EyeControls3D")]] = {k.split(":", 1)[1]: v for k, v in last.items()}
         elif path.startswith("/view/") and "ViewBlueprint:class_identifier" in last:
             views[path] = {
                 "class": last["ViewBlueprint:class_identifier"],
@@ -134,6 +137,7 @@ def blueprint_summary(reader):
             time_panel.update(last)
     for path, view in views.items():
         view["contents"] = contents.get(path)
+        view["eye"] = eyes.get(path)
     return {"views": sorted(views.values(), key=lambda v: (v["class"], v["name"] or "")), "time_panel": time_panel}
 
 

@@ -506,6 +506,29 @@ fn process_rrd_shows_the_truth_by_default() {
         !contents.iter().any(|q| q.contains("image/color")),
         "the colour image stays in the frustum: {contents:?}"
     );
+    // The eye starts behind (z < 0) and above (y < 0, the camera's y points down) the
+    // first camera, looking ahead of it (z > 0), the camera's up its own: the frustum
+    // stands in the foreground, not at the view's edge.
+    let eye = &world["eye"];
+    let xyz = |key: &str| -> Vec<f64> {
+        let v = &eye[key];
+        let v = if v[0].is_array() { &v[0] } else { v };
+        v.as_array()
+            .unwrap_or_else(|| panic!("eye {key}: {eye}"))
+            .iter()
+            .map(|c| c.as_f64().unwrap())
+            .collect()
+    };
+    let (position, target, up) = (xyz("position"), xyz("look_target"), xyz("eye_up"));
+    assert!(
+        position[2] < 0.0 && position[1] < 0.0,
+        "eye at {position:?}"
+    );
+    assert!(
+        target[2] > 0.0 && target[0].abs() < 1e-6,
+        "looking at {target:?}"
+    );
+    assert_eq!(up, vec![0.0, -1.0, 0.0]);
     // Still viewable in 2D.
     assert!(views
         .iter()

@@ -5,15 +5,32 @@
 //! depth, rigidity, optical flow, ego-motion flow, projected scene flow) above tabs of
 //! time series (pose statistics, rigid ratio and residual, per-stage milliseconds).
 //! Views that have no data (e.g. colour in `view` without `--input`) simply stay empty.
+//! The 3D view's eye starts behind and above the first camera ([`send_default_blueprint`]).
 
 use rerun::blueprint::{
     Blueprint, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView, Tabs, TimePanel,
     TimeSeriesView, Vertical,
 };
 
-use rerun::blueprint::components::PlayState;
+use rerun::blueprint::components::{PlayState, ViewClass};
+use rerun::blueprint::BlueprintActivation;
+use rerun::external::re_log_types::BlueprintActivationCommand;
+use rerun::external::re_sdk_types::blueprint::archetypes::{EyeControls3D, ViewBlueprint};
+use rerun::log::{Chunk, LogMsg};
+use rerun::{RecordingStream, RecordingStreamBuilder, RecordingStreamResult};
 
 use super::paths;
+
+/// Where the 3D view's eye starts, metres in the world (frame 0's camera: x right, y down,
+/// z forward): 1.6 m above and 3.2 m behind the first camera, looking at a point 2 m
+/// ahead of it (the middle of a room's depth), the way up the camera's own. The frustum
+/// stands in the foreground and the scene it looks at fills the view. Rerun's own eye
+/// looks at the middle of everything from a corner, which leaves the camera at the edge.
+const EYE_POSITION_M: [f32; 3] = [0.0, -1.6, -3.2];
+/// The point the eye looks at (and orbits), metres in the world.
+const EYE_LOOK_TARGET_M: [f32; 3] = [0.0, 0.0, 2.0];
+/// The eye's up: the camera's (its y axis points down).
+const EYE_UP: [f32; 3] = [0.0, -1.0, 0.0];
 
 /// The title of each image view, in [`paths::PAIR_IMAGES`] order.
 pub const IMAGE_VIEW_NAMES: [&str; 6] = [
@@ -71,6 +88,78 @@ pub fn default_blueprint() -> Blueprint {
             .with_timeline(paths::FRAME_TIMELINE)
             .with_play_state(PlayState::Paused),
     )
+}
+
+/// Sends [`default_blueprint`] to `rec`, with the 3D view's eye of [`EYE_POSITION_M`].
+///
+/// The SDK's blueprint builder cannot set a view's eye from Rust (its view properties are
+/// crate-private), so the blueprint is built in memory, the 3D view found by its class,
+/// and its `EyeControls3D` property logged to the same blueprint store before it is sent.
+/// Should the view not be found (another SDK), the blueprint goes without the eye.
+pub fn send_default_blueprint(
+    rec: &RecordingStream,
+    app_id: &'static str,
+) -> RecordingStreamResult<()> {
+    let (scratch, storage) = RecordingStreamBuilder::new(app_id).memory()?;
+    default_blueprint().send(&scratch, BlueprintActivation::default())?;
+    let mut blueprint = Vec::new();
+    let mut activation = None;
+    for msg in storage.take() {
+        match msg {
+            LogMsg::BlueprintActivationCommand(cmd) => activation = Some(cmd),
+            msg if msg.store_id().is_blueprint() => blueprint.push(msg),
+            _ => {}
+        }
+    }
+    let Some(activation) = activation else {
+        return Ok(());
+    };
+    if let Some(view) = view_of_class(&blueprint, "3D") {
+        blueprint.extend(eye_messages(app_id, &activation, &view)?);
+    }
+    rec.send_blueprint(blueprint, activation);
+    Ok(())
+}
+
+/// The blueprint path (`view/UUID`) of the first view of `class` among `msgs`.
+fn view_of_class(msgs: &[LogMsg], class: &str) -> Option<String> {
+    let field = ViewBlueprint::descriptor_class_identifier().component;
+    msgs.iter().find_map(|msg| {
+        let LogMsg::ArrowMsg(_, arrow) = msg else {
+            return None;
+        };
+        let chunk = Chunk::from_arrow_msg(arrow).ok()?;
+        let found = chunk
+            .iter_component::<ViewClass>(field)
+            .any(|row| row.iter().any(|c| c.0.as_str() == class));
+        found.then(|| chunk.entity_path().to_string())
+    })
+}
+
+/// The messages that set the eye of the view at `view` in the blueprint `activation`
+/// names (the same store: its application and recording id, at blueprint time 0).
+fn eye_messages(
+    app_id: &'static str,
+    activation: &BlueprintActivationCommand,
+    view: &str,
+) -> RecordingStreamResult<Vec<LogMsg>> {
+    let (eye, storage) = RecordingStreamBuilder::new(app_id)
+        .recording_id(activation.blueprint_id.recording_id().clone())
+        .blueprint()
+        .memory()?;
+    eye.set_time_sequence("blueprint", 0);
+    eye.log(
+        format!("{}/EyeControls3D", view.trim_start_matches('/')),
+        &EyeControls3D::new()
+            .with_position(EYE_POSITION_M)
+            .with_look_target(EYE_LOOK_TARGET_M)
+            .with_eye_up(EYE_UP),
+    )?;
+    Ok(storage
+        .take()
+        .into_iter()
+        .filter(|msg| matches!(msg, LogMsg::ArrowMsg(..)))
+        .collect())
 }
 
 /// The query of the 3D view: everything under `world` except [`paths::HIDDEN_IN_3D`].

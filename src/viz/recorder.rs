@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use rerun::{RecordingStream, RecordingStreamBuilder};
 
-use super::blueprint::default_blueprint;
+use super::blueprint::send_default_blueprint;
 use super::cloud::{back_project, scene_flow_arrows};
 use super::images::{self, RIGIDITY_CLASSES};
 use super::trajectory::{relative_to_first, CameraTrajectory};
@@ -228,14 +228,12 @@ impl Recorder {
             first_world_from_camera: None,
             pinhole: None,
         };
-        recorder.log_static_context()?;
+        recorder.log_static_context(app_id)?;
         Ok(Some(recorder))
     }
 
-    fn log_static_context(&self) -> Result<(), VizError> {
-        default_blueprint()
-            .send(&self.rec, rerun::blueprint::BlueprintActivation::default())
-            .map_err(log_err("blueprint"))?;
+    fn log_static_context(&self, app_id: &'static str) -> Result<(), VizError> {
+        send_default_blueprint(&self.rec, app_id).map_err(log_err("blueprint"))?;
         let classes = RIGIDITY_CLASSES
             .map(|(id, label, [r, g, b])| (u16::from(id), label, rerun::Rgba32::from_rgb(r, g, b)));
         self.rec
