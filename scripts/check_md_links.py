@@ -4,7 +4,7 @@
 be a heading of the target (GitHub's slugs). Web links are not fetched.
 
 Run: python3 scripts/check_md_links.py [FILE.md ...]
-(default: README.md, ARCHITECTURE.md, CONTRIBUTING.md, docs/*.md, models/README.md).
+(default: README.md, ARCHITECTURE.md, CONTRIBUTING.md, docs/*.md, models/*.md).
 Prints each broken link as FILE:LINE: TARGET (why) and exits 1 if there is any.
 """
 import re
@@ -53,7 +53,7 @@ def main(argv):
     files = [Path(a).resolve() for a in argv] or (
         [ROOT / "README.md", ROOT / "ARCHITECTURE.md", ROOT / "CONTRIBUTING.md"]
         + sorted((ROOT / "docs").glob("*.md"))
-        + [ROOT / "models" / "README.md"]
+        + sorted((ROOT / "models").glob("*.md"))
     )
     bad = 0
     for f in files:
