@@ -10,8 +10,8 @@
 use std::time::Duration;
 
 use rigidflow::pipeline::graph::{GraphConfig, PAIRS};
+use rigidflow::pipeline::messages::PairMsg;
 use rigidflow::pipeline::transport::{Received, Transport};
-use rigidflow::pipeline::wire::PairMsg;
 use rigidflow::refine::pair::rigid_ratio;
 
 fn main() -> anyhow::Result<()> {

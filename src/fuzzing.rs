@@ -14,7 +14,8 @@ use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 
 use crate::log::{ros, LogReader, RgbdOptions, RgbdReader};
-use crate::pipeline::wire::{decode_any, WireLimits};
+use crate::pipeline::messages::decode_any;
+use crate::pipeline::wire::WireLimits;
 
 /// The decoder families, by the name the fuzz targets and `tests/fuzz.rs` use.
 pub const TARGETS: [&str; 5] = [

@@ -23,8 +23,8 @@ use crate::log::discovery::scan_input;
 use crate::log::rgbd::RgbdReader;
 use crate::log::{LogError, LogReader, LogWriter};
 use crate::pipeline::graph::{self, FrameOutlet, GraphConfig};
+use crate::pipeline::messages::PairMsg;
 use crate::pipeline::transport::{Received, Transport, TransportError};
-use crate::pipeline::wire::PairMsg;
 
 /// Topic on which `--listen` takes frames from another process.
 pub const INPUT: &str = "input";

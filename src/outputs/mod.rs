@@ -16,7 +16,7 @@ use std::path::PathBuf;
 
 use crate::frame::RgbdFrame;
 use crate::log::{ros, schema, topics, LogError, LogWriter};
-use crate::pipeline::wire::PairMsg;
+use crate::pipeline::messages::PairMsg;
 use crate::refine::pair::rigid_ratio;
 use crate::viz::images::flow_scale;
 pub use provenance::Provenance;

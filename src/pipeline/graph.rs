@@ -25,12 +25,12 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use super::messages::{FlowPairMsg, PairMsg, RigidityMsg};
 use super::monitor::{self, Deadlines, RunFlags, RunMonitor, Stall, Timer};
 use super::stages::{FlowStage, PoseStage, RigidityStage, StageError};
 use super::transport::{
     ChannelConfig, Mode, Publisher, Received, Subscriber, Transport, TransportError,
 };
-use super::wire::{FlowPairMsg, PairMsg, RigidityMsg};
 use crate::frame::RgbdFrame;
 
 /// Topic of the decoded frames.

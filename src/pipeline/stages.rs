@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use thiserror::Error;
 
-use super::wire::{FlowPairMsg, PairMsg, RigidityMsg, StageMs};
+use super::messages::{FlowPairMsg, PairMsg, RigidityMsg, StageMs};
 use crate::camera::Se3;
 use crate::flow::PairFlow;
 use crate::frame::{Mask, RgbdFrame};

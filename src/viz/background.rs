@@ -12,7 +12,7 @@ use std::thread::JoinHandle;
 
 use super::{PairView, Recorder, VizArgs, VizError};
 use crate::frame::RgbdFrame;
-use crate::pipeline::wire::PairMsg;
+use crate::pipeline::messages::PairMsg;
 
 /// Pairs that may wait for the recording thread.
 pub const QUEUE: usize = 8;

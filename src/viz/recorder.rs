@@ -16,7 +16,7 @@ use super::trajectory::{relative_to_first, CameraTrajectory};
 use super::{paths, VizArgs, VizError};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, FlowField, Mask, Plane, RgbdFrame};
-use crate::pipeline::wire::StageMs;
+use crate::pipeline::messages::StageMs;
 use crate::refine::pair::{rigid_ratio, PairResult};
 
 /// The colour of the camera's trajectory line (neither class colour: it is no point).
@@ -62,7 +62,7 @@ impl<'a> PairView<'a> {
     /// The view of a pair as the graph's sink has it: the stage result (with the stages'
     /// times), frame t when it was kept for the recording, and the sink's own figures.
     pub fn from_pair_msg(
-        msg: &'a crate::pipeline::wire::PairMsg,
+        msg: &'a crate::pipeline::messages::PairMsg,
         frame0: Option<&'a RgbdFrame>,
         stage_ms: &'a [(&'a str, f64)],
     ) -> Self {
