@@ -32,7 +32,7 @@ use rayon::prelude::*;
 
 use super::gauss_newton::{minimise, Normal, Stopping};
 use super::masks::is_rigid;
-use super::{check_size, RefineError};
+use super::problem::{check_size, RefineError};
 use crate::camera::{Intrinsics, Se3};
 use crate::flow::gray::to_gray;
 use crate::frame::{ColorImage, DepthImage, Mask};

@@ -7,7 +7,7 @@
 use nalgebra::{Point2, Point3};
 
 use super::masks::CleanedMasks;
-use super::{RefineConfig, RefineInput};
+use super::problem::{RefineConfig, RefineInput};
 use crate::flow::consistency::occlusion_mask;
 use crate::frame::Mask;
 use crate::motion::sample_depth_m;

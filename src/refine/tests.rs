@@ -4,6 +4,7 @@ use nalgebra::Vector3;
 
 use super::test_scene::{add_flow_noise, pose_error, Frame, Scene};
 use super::*;
+use crate::frame::FlowField;
 
 /// Panel half extents giving about 40 % moving pixels in `Scene::room`.
 const PANEL: (f64, f64) = (0.75, 0.65);
