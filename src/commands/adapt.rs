@@ -1,5 +1,5 @@
 //! `rigidflow adapt LOG... -o MODEL.safetensors`: fine-tunes the RTN on a user's own
-//! unlabelled real logs (see `rtn::adapt`): each pair goes through the default
+//! unlabelled real logs (see `rtn::train::adapt`): each pair goes through the default
 //! `process` stages once (flow, the base model, the pose stage), the geometry labels
 //! its pixels, and the network is fine-tuned on those pairs mixed with the shipped
 //! recipe's synthetic ones, with checkpoints and a progress bar.
@@ -16,13 +16,13 @@ use crate::frame::RgbdFrame;
 use crate::log::discovery::scan_input;
 use crate::log::rgbd::RgbdReader;
 use crate::log::{LogError, LogReader};
-use crate::rtn::adapt::{
+use crate::rtn::train::adapt::{
     adapt_with, fingerprint, real_example, sidecar_path, sidecar_text, AdaptConfig, RealPair,
     TargetConfig, TargetCounts,
 };
-use crate::rtn::checkpoint::checkpoints_in;
-use crate::rtn::train::Example;
-use crate::rtn::{load_checkpoint, TrainEvent, TrainOptions};
+use crate::rtn::train::checkpoint::checkpoints_in;
+use crate::rtn::train::examples::Example;
+use crate::rtn::train::{load_checkpoint, TrainEvent, TrainOptions};
 
 /// The checkpoint folder: `--checkpoint-dir`, else the output with extension `.ckpt`.
 fn checkpoint_dir(args: &AdaptArgs) -> PathBuf {

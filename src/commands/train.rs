@@ -11,11 +11,11 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::TrainArgs;
-use crate::rtn::validate::{evaluate, validation_set};
-use crate::rtn::{
-    load_checkpoint, train_with, RtnConfig, RtnModel, TrainConfig, TrainEvent, TrainOptions,
-    ValidationReport,
+use crate::rtn::train::validate::{evaluate, validation_set};
+use crate::rtn::train::{
+    load_checkpoint, train_with, TrainConfig, TrainEvent, TrainOptions, ValidationReport,
 };
+use crate::rtn::{RtnConfig, RtnModel};
 
 /// The checkpoint folder: `--checkpoint-dir`, else the output with extension `.ckpt`.
 fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
@@ -272,7 +272,7 @@ mod tests {
         );
         run(&a).unwrap();
         let ckpt = dir.join("m.ckpt");
-        let steps: Vec<usize> = crate::rtn::checkpoint::checkpoints_in(&ckpt)
+        let steps: Vec<usize> = crate::rtn::train::checkpoint::checkpoints_in(&ckpt)
             .unwrap()
             .into_iter()
             .map(|(s, _)| s)

@@ -12,16 +12,14 @@
 //! - [`network`]: the layers, seeded He initialisation and the forward pass;
 //! - [`model`]: the inference API (both directions, masks at input resolution) and
 //!   safetensors I/O;
-//! - [`train`]: the paper's losses and Adam training on in-memory synthetic pairs;
-//! - [`adapt`]: fine-tuning on unlabelled real pairs with targets from the geometry;
-//! - [`adam`], [`augment`], [`checkpoint`], [`validate`], [`device`]: the training run's
-//!   optimiser (with inspectable state), the paper's data augmentation, resumable
-//!   checkpoints, periodic validation, and the candle device choice.
+//! - [`device`]: the candle device choice;
+//! - [`train`]: everything that learns weights, apart from inference and the only part
+//!   that uses the scene generator: the paper's losses and Adam training on in-memory
+//!   synthetic pairs, with its optimiser ([`train::adam`]), data augmentation
+//!   ([`train::augment`]), resumable checkpoints ([`train::checkpoint`]), periodic
+//!   validation ([`train::validate`]) and the fine-tuning on unlabelled real pairs with
+//!   targets from the geometry ([`train::adapt`]).
 
-pub mod adam;
-pub mod adapt;
-pub mod augment;
-pub mod checkpoint;
 pub mod device;
 pub mod encode;
 pub mod engine;
@@ -29,16 +27,12 @@ pub mod euler;
 pub mod model;
 pub mod network;
 pub mod train;
-pub mod validate;
 
-pub use checkpoint::{load_checkpoint, TrainState};
 pub use device::DeviceSpec;
 pub use encode::{encode_input, EncodedPair};
 pub use euler::{euler_from_rotation, pose_from_vector, rotation_from_euler, vector_from_pose};
 pub use model::{RtnModel, RtnOutput};
 pub use network::Rtn;
-pub use train::{train, train_with, TrainConfig, TrainEvent, TrainOptions};
-pub use validate::ValidationReport;
 
 use thiserror::Error;
 
@@ -113,9 +107,10 @@ pub enum RtnError {
     /// A tensor operation failed (candle).
     #[error("tensor error: {0}")]
     Tensor(#[from] candle_core::Error),
-    /// Generating synthetic training data failed.
+    /// Generating synthetic training data failed (a `synth::SynthError`, kept as the
+    /// source; made by `train`, so inference does not depend on the generator).
     #[error("synthetic data: {0}")]
-    Synth(#[from] crate::synth::SynthError),
+    Synth(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// Training diverged (a non-finite loss).
     #[error("training diverged at step {0} (non-finite loss)")]
     Diverged(usize),

@@ -16,8 +16,8 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::adam::AdamState;
-use super::train::{LrSchedule, TrainConfig};
-use super::{RtnConfig, RtnError};
+use super::config::{LrSchedule, TrainConfig};
+use crate::rtn::{RtnConfig, RtnError};
 use crate::synth::SynthPreset;
 
 /// Identifies the JSON of a checkpoint.

@@ -14,7 +14,7 @@
 //! The identical-view draw is a stateless hash of (seed, step, slot), so a resumed run
 //! needs no extra random state to repeat it.
 
-use super::RtnError;
+use crate::rtn::RtnError;
 use crate::synth::Realism;
 
 /// The paper's frame intervals (keyframes 1, 2 and 5).

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 
-use super::RtnError;
+use crate::rtn::RtnError;
 
 /// β1 of the paper.
 pub const BETA1: f64 = 0.9;

@@ -4,7 +4,7 @@
 //!   (cycled by index), rendered at the network size in parallel with rayon, with
 //!   `static_camera_fraction` (camera pauses while the movers go on), the paper's frame
 //!   intervals (keyframes 1, 2, 5: larger motions) and identical views (20 % of the
-//!   examples: one frame twice, all-rigid target, identity pose; see [`super::augment`]);
+//!   examples: one frame twice, all-rigid target, identity pose; see [`augment`]);
 //!   each example is used in both directions (t → t+1 with `gt.rigidity`, t+1 → t with
 //!   the inverse pose and `gt.rigidity_backward`), as the inference runs both;
 //! - loss: `L = w_p · L_p + L_r` with `L_p = ρ(t − t*) + w_Θ ρ(Θ − Θ*)` (eq. 6, Huber ρ
@@ -12,11 +12,11 @@
 //!   two-class cross-entropy summed over the five scales, each scale class-balanced
 //!   (weights inversely proportional to the class frequency in the batch) with its
 //!   target the majority label of the block it covers;
-//! - Adam (β1 0.9, β2 0.999, no weight decay, [`super::adam`]) with a cosine
+//! - Adam (β1 0.9, β2 0.999, no weight decay, [`adam`]) with a cosine
 //!   learning-rate decay to 5 % of `lr` ([`LrSchedule`]); epochs are seeded
 //!   permutations of the examples;
-//! - every `checkpoint_every` steps a resumable checkpoint ([`super::checkpoint`]) and
-//!   every `validate_every` steps the validation of [`super::validate`].
+//! - every `checkpoint_every` steps a resumable checkpoint ([`checkpoint`]) and
+//!   every `validate_every` steps the validation of [`validate`].
 //!
 //! Everything random comes from `seed` (initialisation, order, direction, identical
 //! views), so the same configuration trains the same model bit for bit, also when the
@@ -30,95 +30,31 @@ use rand_chacha::rand_core::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use super::adam::Adam;
-use super::augment::{self, PAPER_FRAME_INTERVALS, PAPER_IDENTICAL_VIEW_FRACTION};
-use super::checkpoint::{prune_checkpoints, save_checkpoint, TrainState};
-use super::encode::{encode_frame, stack_pairs, EncodedFrame};
-use super::euler::vector_from_pose;
-use super::model::RtnModel;
-use super::network::Rtn;
-use super::validate::{evaluate, validation_set, ValidationReport};
-use super::{RtnConfig, RtnError, RIGID_CLASS, SCALES};
-use crate::camera::Se3;
-use crate::frame::Mask;
-use crate::synth::{training_pair, SynthConfig, SynthPreset};
+pub mod adam;
+pub mod adapt;
+pub mod augment;
+pub mod checkpoint;
+pub mod config;
+pub mod examples;
+pub mod validate;
 
-/// Everything that determines a training run (and so the trained weights).
-#[derive(Clone, Debug, PartialEq)]
-pub struct TrainConfig {
-    /// Network shape (width multiplier and input size; pairs are rendered at that size).
-    pub rtn: RtnConfig,
-    /// Optimiser steps in total (a resumed run continues up to this count).
-    pub steps: usize,
-    /// Pairs per step.
-    pub batch: usize,
-    /// Peak Adam learning rate (the paper: 2e-4 on 3 GPUs; see docs/model-experiments.md).
-    pub lr: f64,
-    /// Seed of the data, the initialisation and the batch order.
-    pub seed: u64,
-    /// Number of distinct synthetic pairs held in memory.
-    pub pairs: usize,
-    /// Presets cycled over the examples.
-    pub presets: Vec<SynthPreset>,
-    /// Fraction of pairs where the camera pauses while the movers go on.
-    pub static_camera_fraction: f64,
-    /// Every other example with the structured-light depth-noise model.
-    pub mix_depth_noise: bool,
-    /// Weight w_p of the pose loss against the rigidity loss.
-    pub pose_weight: f64,
-    /// Weight w_Θ of the rotation inside the pose loss (paper: 100).
-    pub rotation_weight: f64,
-    /// Probability of using an example backwards (t+1 → t).
-    pub backward_probability: f64,
-    /// Frame intervals cycled over the examples (paper: keyframes 1, 2, 5).
-    pub frame_intervals: Vec<usize>,
-    /// Probability of an identical-view example (paper: 0.2).
-    pub identical_view_fraction: f64,
-    /// Probability of each real-recording trait of an example (near static furniture,
-    /// hand-held turns, sensor colour; [`crate::synth::Realism`]), drawn independently.
-    pub realism_probability: f64,
-    /// Which traits `realism_probability` draws.
-    pub realism_traits: crate::synth::Realism,
-}
+pub use checkpoint::{load_checkpoint, TrainState};
+pub use config::{LrSchedule, TrainConfig};
+pub use validate::ValidationReport;
 
-impl Default for TrainConfig {
-    /// The default recipe of `rigidflow train`: the shipped model's
-    /// ([`TrainConfig::shipped`]).
-    fn default() -> Self {
-        Self::shipped()
-    }
-}
+use crate::rtn::encode::stack_pairs;
+use crate::rtn::model::RtnModel;
+use crate::rtn::network::Rtn;
+use crate::rtn::{RtnConfig, RtnError, RIGID_CLASS, SCALES};
+use crate::synth::SynthError;
+use adam::Adam;
+use checkpoint::{prune_checkpoints, save_checkpoint};
+use examples::{make_example, Example, IGNORE_LABEL};
+use validate::{evaluate, validation_set};
 
-impl TrainConfig {
-    /// Exactly the settings that trained `models/rtn.safetensors` (models/README.md):
-    /// 2 400 steps over 3 600 pairs with the paper's frame intervals and identical views.
-    pub fn shipped() -> Self {
-        Self {
-            rtn: RtnConfig::default(),
-            steps: 2400,
-            batch: 8,
-            lr: 1e-3,
-            seed: 2019,
-            pairs: 3600,
-            presets: SynthPreset::ALL.to_vec(),
-            static_camera_fraction: 0.2,
-            mix_depth_noise: true,
-            pose_weight: 100.0,
-            rotation_weight: 100.0,
-            backward_probability: 0.5,
-            frame_intervals: PAPER_FRAME_INTERVALS.to_vec(),
-            identical_view_fraction: PAPER_IDENTICAL_VIEW_FRACTION,
-            realism_probability: 0.0,
-            realism_traits: crate::synth::Realism::ALL,
-        }
-    }
-
-    /// The configuration with `steps` replaced (what a resumed run may change).
-    pub fn with_steps(&self, steps: usize) -> Self {
-        Self {
-            steps,
-            ..self.clone()
-        }
+impl From<SynthError> for RtnError {
+    fn from(e: SynthError) -> Self {
+        RtnError::Synth(Box::new(e))
     }
 }
 
@@ -183,132 +119,6 @@ pub enum TrainEvent<'a> {
     Validated(&'a ValidationReport),
     /// A checkpoint was written (the `.safetensors` file; `--resume` takes it).
     Checkpointed(&'a Path),
-}
-
-/// The cosine learning-rate decay: from `start_fraction · peak_lr` at `start_step` to
-/// 5 % of `peak_lr` at `total_steps`. A fresh run has one segment from step 0 at the
-/// peak; a run resumed with more steps re-plans it from the resume step.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LrSchedule {
-    /// The configuration's `lr`.
-    pub peak_lr: f64,
-    /// Step where this segment starts.
-    pub start_step: usize,
-    /// Learning rate at `start_step` as a fraction of `peak_lr`.
-    pub start_fraction: f64,
-    /// Step where the decay reaches the floor (the run's total).
-    pub total_steps: usize,
-}
-
-/// Floor of the decay as a fraction of the peak.
-const LR_FLOOR_FRACTION: f64 = 0.05;
-
-impl LrSchedule {
-    /// The schedule of a fresh run.
-    pub fn fresh(cfg: &TrainConfig) -> Self {
-        Self {
-            peak_lr: cfg.lr,
-            start_step: 0,
-            start_fraction: 1.0,
-            total_steps: cfg.steps,
-        }
-    }
-
-    /// The learning rate of step `step`.
-    pub fn lr_at(&self, step: usize) -> f64 {
-        let span = self.total_steps.saturating_sub(self.start_step).max(1);
-        let p = (step.saturating_sub(self.start_step) as f64 / span as f64).min(1.0);
-        // For a fresh run this is the original lr · (0.05 + 0.95 · ½(1 + cos πp)),
-        // rounding included (1 − 0.05 is 0.95 in f64).
-        self.peak_lr
-            * (LR_FLOOR_FRACTION
-                + (self.start_fraction - LR_FLOOR_FRACTION)
-                    * 0.5
-                    * (1.0 + (std::f64::consts::PI * p).cos()))
-    }
-
-    /// The schedule for continuing at `step` up to `total_steps`: unchanged when the
-    /// total is, otherwise a new cosine segment from `restart_lr` (or the current rate).
-    pub fn continued(&self, step: usize, total_steps: usize, restart_lr: Option<f64>) -> Self {
-        if total_steps == self.total_steps {
-            return *self;
-        }
-        let current = self.lr_at(step);
-        Self {
-            peak_lr: self.peak_lr,
-            start_step: step,
-            start_fraction: restart_lr.unwrap_or(current) / self.peak_lr,
-            total_steps,
-        }
-    }
-}
-
-/// One encoded training example (both frames, both directions' targets).
-#[derive(Clone)]
-pub(crate) struct Example {
-    pub(crate) frame0: EncodedFrame,
-    pub(crate) frame1: EncodedFrame,
-    /// Ground-truth camera motion of the pair.
-    pub(crate) cam1_from_cam0: Se3,
-    /// `[t, Θ]` of cam1_from_cam0 and of its inverse.
-    pub(crate) pose_forward: [f64; 6],
-    pub(crate) pose_backward: [f64; 6],
-    /// Rigid (1) / moving (0) / no target ([`IGNORE_LABEL`]) labels at the network size
-    /// for frame t and t+1.
-    pub(crate) labels0: Vec<u8>,
-    pub(crate) labels1: Vec<u8>,
-}
-
-/// A label that sets no target: the pixel adds nothing to the rigidity loss (real
-/// pairs' pixels the geometry cannot decide, see [`super::adapt`]).
-pub(crate) const IGNORE_LABEL: u8 = 2;
-
-/// Labels (1 rigid) of a 255-rigid mask at `w × h` by nearest sampling.
-fn labels_at(mask: &Mask, w: usize, h: usize) -> Vec<u8> {
-    let mut out = Vec::with_capacity(w * h);
-    for y in 0..h {
-        let sy = ((y * mask.height) / h).min(mask.height - 1);
-        for x in 0..w {
-            let sx = ((x * mask.width) / w).min(mask.width - 1);
-            out.push(u8::from(*mask.at(sx, sy) >= 128));
-        }
-    }
-    out
-}
-
-/// The synthetic configuration of example `index` (preset, depth noise and frame
-/// interval cycled in that order) before `training_pair` derives its seed.
-pub(crate) fn example_base(cfg: &TrainConfig, index: usize) -> SynthConfig {
-    let (w, h) = (cfg.rtn.input_width, cfg.rtn.input_height);
-    let presets = cfg.presets.len().max(1);
-    let preset = cfg
-        .presets
-        .get(index % presets)
-        .copied()
-        .unwrap_or(SynthPreset::High);
-    let mut base = SynthConfig::new(preset, cfg.seed, 2).with_size(w, h);
-    base.static_camera_fraction = cfg.static_camera_fraction;
-    base.depth_noise = cfg.mix_depth_noise && (index / presets) % 2 == 1;
-    let interval = augment::interval_of(&cfg.frame_intervals, index, 2 * presets);
-    base.fps = augment::keyframe_fps(base.fps, interval);
-    let realism = (cfg.realism_probability, cfg.realism_traits);
-    base.realism = augment::realism_of(cfg.seed, index, realism, interval);
-    base
-}
-
-pub(crate) fn make_example(cfg: &TrainConfig, index: usize) -> Result<Example, RtnError> {
-    let (w, h) = (cfg.rtn.input_width, cfg.rtn.input_height);
-    let pair = training_pair(&example_base(cfg, index), index)?;
-    let k = pair.frame0.intrinsics;
-    Ok(Example {
-        frame0: encode_frame(&pair.frame0.color, &pair.frame0.depth_m, &k, w, h)?,
-        frame1: encode_frame(&pair.frame1.color, &pair.frame1.depth_m, &k, w, h)?,
-        cam1_from_cam0: pair.gt.cam1_from_cam0,
-        pose_forward: vector_from_pose(&pair.gt.cam1_from_cam0),
-        pose_backward: vector_from_pose(&pair.gt.cam1_from_cam0.inverse()),
-        labels0: labels_at(&pair.gt.rigidity, w, h),
-        labels1: labels_at(&pair.gt.rigidity_backward, w, h),
-    })
 }
 
 /// Majority labels of `labels` (`w × h`) over blocks of `f × f` (clipped at the border),
@@ -526,7 +336,7 @@ fn next_batch(
 
 /// A trainable network of shape `rtn` with (copies of) `tensors`, on `device`.
 pub(crate) fn network_on(
-    rtn: super::RtnConfig,
+    rtn: RtnConfig,
     tensors: &std::collections::BTreeMap<String, Tensor>,
     device: &Device,
 ) -> Result<Rtn, RtnError> {
@@ -734,6 +544,7 @@ pub fn train_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synth::SynthPreset;
 
     fn tiny(steps: usize) -> TrainConfig {
         TrainConfig {
@@ -805,7 +616,8 @@ mod tests {
             }
         })
         .unwrap();
-        let state = crate::rtn::load_checkpoint(&dir.join("step-000004.safetensors")).unwrap();
+        let state =
+            crate::rtn::train::load_checkpoint(&dir.join("step-000004.safetensors")).unwrap();
         assert_eq!(state.step, 4);
         let mut resumed_losses = Vec::new();
         let resumed = train_with(&cfg, &opts, Some(state), |e| {
@@ -833,7 +645,7 @@ mod tests {
             ..TrainOptions::default()
         };
         train_with(&cfg, &opts, None, |_| {}).unwrap();
-        let state = crate::rtn::load_checkpoint(&dir).unwrap();
+        let state = crate::rtn::train::load_checkpoint(&dir).unwrap();
         assert_eq!(state.step, 3);
         let mut steps = Vec::new();
         let mut lrs = Vec::new();
@@ -851,7 +663,7 @@ mod tests {
             lrs.iter().all(|l| (l - 0.05 * cfg.lr).abs() < 1e-15),
             "{lrs:?}"
         );
-        assert_eq!(crate::rtn::load_checkpoint(&dir).unwrap().step, 5);
+        assert_eq!(crate::rtn::train::load_checkpoint(&dir).unwrap().step, 5);
         // With one, a new cosine segment starts there and decays.
         let restart = TrainOptions {
             restart_lr: Some(1e-3),

@@ -28,19 +28,21 @@ use rayon::prelude::*;
 
 use super::augment;
 use super::checkpoint::TrainState;
-use super::encode::encode_frame;
-use super::euler::vector_from_pose;
-use super::model::RtnModel;
-use super::train::{
-    check_config, checkpoint_if_due, make_example, network_on, optimiser_for, optimiser_step,
-    Example, LrSchedule, Slot, TrainConfig, TrainEvent, TrainOptions, IGNORE_LABEL,
-};
+use super::config::{LrSchedule, TrainConfig};
+use super::examples::{make_example, Example, IGNORE_LABEL};
 use super::validate::{evaluate, validation_set, ValidationReport};
-use super::RtnError;
+use super::{
+    check_config, checkpoint_if_due, network_on, optimiser_for, optimiser_step, Slot, TrainEvent,
+    TrainOptions,
+};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{DepthImage, FlowField, Mask, RgbdFrame};
 use crate::motion;
 use crate::refine::explained::{flow_uncertainty, motion_residuals_px, ExplainConfig};
+use crate::rtn::encode::encode_frame;
+use crate::rtn::euler::vector_from_pose;
+use crate::rtn::model::RtnModel;
+use crate::rtn::{RtnConfig, RtnError};
 
 /// How the geometry labels a real pair's pixels.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -239,7 +241,7 @@ impl TargetCounts {
 /// A training example of a real pair (targets from the geometry), at the network size
 /// of `rtn`, and what its targets hold.
 pub(crate) fn real_example(
-    rtn: &super::RtnConfig,
+    rtn: &RtnConfig,
     pair: &RealPair,
     cfg: &TargetConfig,
 ) -> Result<(Example, TargetCounts), RtnError> {
@@ -323,7 +325,7 @@ pub struct AdaptConfig {
 impl AdaptConfig {
     /// The default run for a network of shape `rtn`: 300 steps of 8 pairs (2 real),
     /// lr 2e-4 decaying to 5 %, 600 synthetic pairs of the shipped recipe.
-    pub fn for_network(rtn: super::RtnConfig) -> Self {
+    pub fn for_network(rtn: RtnConfig) -> Self {
         Self {
             synth: TrainConfig {
                 rtn,

@@ -19,13 +19,14 @@
 
 use std::collections::HashSet;
 
-use super::encode::stack_pairs;
-use super::euler::pose_from_vector;
-use super::network::Rtn;
-use super::train::{example_base, make_example, Example, TrainConfig};
-use super::{RtnError, RIGID_CLASS};
+use super::config::TrainConfig;
+use super::examples::{example_base, make_example, Example};
 use crate::eval::{class_ious, relative_pose_error, rigidity_score};
 use crate::frame::{Mask, Plane};
+use crate::rtn::encode::stack_pairs;
+use crate::rtn::euler::pose_from_vector;
+use crate::rtn::network::Rtn;
+use crate::rtn::{RtnError, RIGID_CLASS};
 use crate::synth::training_pair_config;
 
 /// Pairs per forward pass of the validation (each twice: both directions).
