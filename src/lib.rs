@@ -3,6 +3,7 @@
 //! Scenes with a Moving Camera for 3D Motion Field Estimation" (ECCV 2018).
 
 pub mod allocator;
+pub mod app;
 pub mod camera;
 pub mod cli;
 pub mod commands;

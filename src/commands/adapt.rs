@@ -9,8 +9,10 @@ use std::time::Instant;
 
 use anyhow::Context;
 
-use super::process::{flow_stage, load_model, pose_stage, rigidity_stage, set_threads};
 use super::Outcome;
+use crate::app::model::load_model;
+use crate::app::set_threads;
+use crate::app::stages::{flow_stage, pose_stage, rigidity_stage};
 use crate::cli::{default_pipeline_args, AdaptArgs};
 use crate::frame::RgbdFrame;
 use crate::log::discovery::scan_input;

@@ -15,8 +15,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
-use super::process::edge;
 use super::Outcome;
+use crate::app::frames::{color_frame_id, KeptFrames};
+use crate::app::provenance::{planned_provenance, InputHash};
+use crate::app::stages::{build_stages, stages_without_log};
+use crate::app::{edge, interrupt_flag, set_threads};
 use crate::cli::{LiveArgs, TransportArg};
 use crate::frame::RgbdFrame;
 use crate::log::discovery::scan_input;
@@ -31,9 +34,9 @@ pub const INPUT: &str = "input";
 
 /// Runs `live`.
 pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
-    let stop = super::process::interrupt_flag()?;
+    let stop = interrupt_flag()?;
     let p = &args.pipeline;
-    super::process::set_threads(p.threads)?;
+    set_threads(p.threads)?;
     let transport = if args.listen || p.transport == TransportArg::Iceoryx2 {
         Transport::iceoryx2(&args.run_id).context("opening the iceoryx2 services of the run")?
     } else {
@@ -43,7 +46,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     let from = match (&args.from, args.listen) {
         (Some(path), _) => Some(path.clone()),
         (None, false) => {
-            let path = super::sample::write_sample()?;
+            let path = crate::app::sample::write_sample()?;
             eprintln!(
                 "rigidflow: no --from or --listen; replaying the built-in sample in real time"
             );
@@ -63,23 +66,11 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         _ => None,
     };
     let (stages, sources) = match (&reader, &scanned, &from) {
-        (Some(r), Some(log), Some(path)) => super::process::build_stages(p, r, log, path)?,
-        _ => {
-            let stages = graph::Stages {
-                flow: super::process::flow_stage(p, None)?,
-                rigidity: super::process::rigidity_stage(p, None)?,
-                pose: super::process::pose_stage(p),
-            };
-            let sources = crate::outputs::Sources {
-                flow: "dis",
-                rigidity: super::process::rigidity_name(p.rigidity),
-                pose: p.pose.name(),
-            };
-            (stages, sources)
-        }
+        (Some(r), Some(log), Some(path)) => build_stages(p, r, log, path)?,
+        _ => stages_without_log(p)?,
     };
     let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz, "rigidflow")?;
-    let mut provenance = super::process::planned_provenance(
+    let mut provenance = planned_provenance(
         "live",
         p,
         [
@@ -100,11 +91,11 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         .concat(),
     )?;
     let frame_id = match (&scanned, &streams) {
-        (Some(log), Some(streams)) => super::process::color_frame_id(log, streams),
+        (Some(log), Some(streams)) => color_frame_id(log, streams),
         _ => crate::import::CAMERA_FRAME.to_string(),
     };
     let input_hash = match (&from, args.output.is_some()) {
-        (Some(path), true) => Some(super::process::InputHash::start(path, &stop)),
+        (Some(path), true) => Some(InputHash::start(path, &stop)),
         (None, _) => {
             provenance.set(
                 crate::outputs::provenance::keys::INPUT,
@@ -129,9 +120,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
                 provenance,
             )
         });
-    let kept_frames = super::process::KeptFrames::new(
-        recorder.is_some() || writer.as_ref().is_some_and(|w| w.needs_frames()),
-    );
+    let kept_frames =
+        KeptFrames::new(recorder.is_some() || writer.as_ref().is_some_and(|w| w.needs_frames()));
 
     // When each frame became available, by stamp: the start of its pair's latency.
     let available: Mutex<HashMap<u64, Instant>> = Mutex::new(HashMap::new());

@@ -7,38 +7,31 @@
 //! watchdog's graces (src/pipeline/monitor.rs: 2 s); a second signal exits at once.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use anyhow::Context;
 
 use super::Outcome;
-use crate::cli::{FlowArg, PipelineArgs, ProcessArgs, RigidityArg, TransportArg};
-use crate::flow::ground_truth::GroundTruthFlow;
-use crate::flow::PairFlow;
-use crate::log::auxiliary::AuxReader;
+use crate::app::frames::{color_frame_id, KeptFrames};
+use crate::app::processes::run_in_processes;
+use crate::app::provenance::{planned_provenance, InputHash};
+use crate::app::stages::build_stages;
+use crate::app::{edge, interrupt_flag, open_transport, set_threads};
+use crate::cli::ProcessArgs;
 use crate::log::discovery::scan_input;
 use crate::log::rgbd::RgbdReader;
-use crate::log::scan::LogScan;
-use crate::log::{topics, LogError, LogReader, LogWriter};
-pub use crate::outputs::Sources;
+use crate::log::{LogError, LogReader, LogWriter};
 use crate::outputs::{provenance, PairWriter, Provenance};
-use crate::pipeline::graph::{self, GraphConfig, PipelineError, RunReport, Stages};
+use crate::pipeline::graph::{self, GraphConfig, PipelineError, RunReport};
 use crate::pipeline::messages::PairMsg;
-use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
-use crate::pipeline::transport::{shm, Transport};
-use crate::refine::depth_guide::DepthGuideConfig;
-use crate::refine::direct::DirectConfig;
-use crate::refine::pair::{PoseConfig, VerifyConfig};
-use crate::rtn::RtnModel;
 
 /// Runs `process`.
 pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     let input = match &args.input {
         Some(p) => p.clone(),
         None => {
-            let p = super::sample::write_sample()?;
+            let p = crate::app::sample::write_sample()?;
             eprintln!(
                 "rigidflow: no input given; processing the built-in sample {}",
                 p.display()
@@ -299,159 +292,6 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
     Ok(Outcome::Complete)
 }
 
-/// How long the stage processes of a failed run get to end by themselves.
-const CHILDREN_END_WITHIN: std::time::Duration = std::time::Duration::from_millis(700);
-
-/// The offline graph with each stage a `rigidflow stage` child process on iceoryx2
-/// shared memory; source and sink stay here. A child that exits early is reported, and
-/// the children are stopped when the run fails.
-fn run_in_processes<S, K>(
-    pipeline: &PipelineArgs,
-    input: &Path,
-    stop: &AtomicBool,
-    source: S,
-    sink: K,
-) -> Result<RunReport, PipelineError>
-where
-    S: FnOnce(&mut graph::FrameOutlet, &dyn Fn() -> bool) -> Result<(), PipelineError> + Send,
-    K: FnMut(PairMsg) -> Result<(), PipelineError>,
-{
-    let run_id = shm::new_run_id();
-    let transport = Transport::iceoryx2(&run_id)?;
-    let exe = std::env::current_exe().map_err(edge)?;
-    let mut children = Vec::new();
-    for name in ["flow", "rigidity", "pose"] {
-        let child = std::process::Command::new(&exe)
-            .arg("stage")
-            .arg(name)
-            .args(["--run-id", &run_id])
-            .arg("--input")
-            .arg(input)
-            .args(pipeline.to_cli_args())
-            .arg("--max-message-mb")
-            .arg((crate::log::max_record_bytes() >> 20).max(1).to_string())
-            .stdin(std::process::Stdio::null())
-            .spawn()
-            .map_err(|e| edge(format!("starting the {name} stage process: {e}")))?;
-        eprintln!(
-            "rigidflow: stage {name}: process {} (run {run_id})",
-            child.id()
-        );
-        children.push((name, child));
-    }
-    let mut alive = || -> Result<(), PipelineError> {
-        for (name, child) in children.iter_mut() {
-            if let Ok(Some(status)) = child.try_wait() {
-                return Err(edge(format!(
-                    "the {name} stage process ended early ({status})"
-                )));
-            }
-        }
-        Ok(())
-    };
-    let result = graph::run_edges(
-        &transport,
-        &GraphConfig::offline().with_stall_timeout(pipeline.stall_timeout()),
-        stop,
-        &mut alive,
-        source,
-        sink,
-    );
-    // On a failure, the stage killed by a signal (or else the first that exited with
-    // an error) is the cause; the others' errors are its echoes.
-    let cause = result.as_ref().err().and_then(|_| {
-        use std::os::unix::process::ExitStatusExt;
-        let ended: Vec<(&str, std::process::ExitStatus)> = children
-            .iter_mut()
-            .filter_map(|(name, child)| Some((*name, child.try_wait().ok()??)))
-            .collect();
-        let killed = ended.iter().find(|(_, s)| s.signal().is_some());
-        killed
-            .or_else(|| ended.iter().find(|(_, s)| !s.success()))
-            .map(|(name, status)| {
-                (
-                    *name,
-                    format!("the {name} stage process ended early ({status})"),
-                )
-            })
-    });
-    // On a failure the other children end by themselves once their peers are gone (a
-    // stage that closed its outputs waits a moment for its readers): give them that
-    // moment, so they remove their shared memory, then stop the rest.
-    if result.is_err() {
-        let deadline = Instant::now() + CHILDREN_END_WITHIN;
-        while Instant::now() < deadline
-            && children
-                .iter_mut()
-                .any(|(_, c)| matches!(c.try_wait(), Ok(None)))
-        {
-            std::thread::sleep(std::time::Duration::from_millis(5));
-        }
-    }
-    let mut failures = Vec::new();
-    for (name, mut child) in children {
-        if result.is_err() {
-            let _ = child.kill();
-        }
-        match child.wait() {
-            // An interrupted run's children saw the signal too and exit 3 after the end.
-            Ok(status)
-                if status.success()
-                    || result.is_err()
-                    || (stop.load(Ordering::SeqCst) && status.code() == Some(3)) => {}
-            Ok(status) => failures.push(format!("the {name} stage process ended with {status}")),
-            Err(e) => failures.push(format!("waiting for the {name} stage process: {e}")),
-        }
-    }
-    let sink_report = match (result, cause) {
-        // Unless the error already names that stage (`alive` saw it first).
-        (Err(e), Some((name, cause)))
-            if !e.to_string().contains(&format!("the {name} stage process")) =>
-        {
-            return Err(edge(format!("{cause}; then: {e}")))
-        }
-        (result, _) => result?,
-    };
-    if !failures.is_empty() {
-        return Err(edge(failures.join("; ")));
-    }
-    Ok(RunReport {
-        sink: sink_report,
-        ..RunReport::default()
-    })
-}
-
-/// Copies of the frames the source read, by stamp, until the sink has logged their pair
-/// to Rerun (the graph hands the sink only the results). Empty and free without a
-/// recording.
-pub struct KeptFrames {
-    frames: Option<std::sync::Mutex<std::collections::BTreeMap<u64, crate::frame::RgbdFrame>>>,
-}
-
-impl KeptFrames {
-    /// Keeps frames only when `wanted`.
-    pub fn new(wanted: bool) -> Self {
-        Self {
-            frames: wanted.then(Default::default),
-        }
-    }
-
-    /// Keeps a copy of `frame`.
-    pub fn keep(&self, frame: &crate::frame::RgbdFrame) {
-        if let Some(Ok(mut f)) = self.frames.as_ref().map(|m| m.lock()) {
-            f.insert(frame.stamp_ns, frame.clone());
-        }
-    }
-
-    /// The frame stamped `stamp_ns`, forgetting it and every older one.
-    pub fn take(&self, stamp_ns: u64) -> Option<crate::frame::RgbdFrame> {
-        let mut f = self.frames.as_ref()?.lock().ok()?;
-        let frame = f.remove(&stamp_ns);
-        f.retain(|&s, _| s > stamp_ns);
-        frame
-    }
-}
-
 /// `IN.rigidflow.mcap` beside the input.
 fn default_output(input: &Path) -> PathBuf {
     let stem = input
@@ -459,170 +299,6 @@ fn default_output(input: &Path) -> PathBuf {
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "out".into());
     input.with_file_name(format!("{stem}.rigidflow.mcap"))
-}
-
-/// A source or sink failure as a pipeline error.
-pub(super) fn edge(e: impl std::fmt::Display) -> PipelineError {
-    PipelineError::Edge(e.to_string())
-}
-
-/// A flag set by the first SIGINT or SIGTERM (the run then stops reading, finishes the
-/// pairs in flight within the watchdog's grace and closes its output); a second signal
-/// ends the process at once with exit 1, leaving the output as its `.partial` file.
-pub fn interrupt_flag() -> anyhow::Result<Arc<AtomicBool>> {
-    let flag = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        // Registered first, so it runs before the flag is set: it exits only when an
-        // earlier signal already set it.
-        signal_hook::flag::register_conditional_shutdown(signal, 1, Arc::clone(&flag))
-            .context("installing the SIGINT/SIGTERM handler")?;
-        signal_hook::flag::register(signal, Arc::clone(&flag))
-            .context("installing the SIGINT/SIGTERM handler")?;
-    }
-    Ok(flag)
-}
-
-/// Sizes rayon's global pool (once per process; the output does not depend on it).
-pub fn set_threads(threads: Option<usize>) -> anyhow::Result<()> {
-    if let Some(n) = threads {
-        if n == 0 {
-            anyhow::bail!("--threads must be at least 1");
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .context("setting the thread count")?;
-    }
-    Ok(())
-}
-
-/// The transport of a run; iceoryx2 services are namespaced by a fresh run id, and
-/// shared memory left by crashed runs is cleaned up first.
-pub fn open_transport(kind: TransportArg) -> anyhow::Result<Transport> {
-    match kind {
-        TransportArg::Local => Ok(Transport::local()),
-        TransportArg::Iceoryx2 => {
-            let t = Transport::iceoryx2(&shm::new_run_id())
-                .context("opening the iceoryx2 transport (use --transport local to run without shared memory)")?;
-            if let Transport::Iceoryx2(hub) = &t {
-                if hub.stale_cleaned() > 0 {
-                    eprintln!(
-                        "rigidflow: removed the shared memory of {} dead pipeline node(s) from an earlier run",
-                        hub.stale_cleaned()
-                    );
-                }
-            }
-            Ok(t)
-        }
-    }
-}
-
-/// The three stages for the settings, and the source names written to `PairStats`.
-pub fn build_stages(
-    args: &PipelineArgs,
-    reader: &LogReader,
-    log: &LogScan,
-    input: &Path,
-) -> anyhow::Result<(Stages, Sources<'static>)> {
-    let mut needed = Vec::new();
-    if args.flow == FlowArg::Gt {
-        needed.extend([topics::GT_OPTICAL_FLOW, topics::GT_OPTICAL_FLOW_BACKWARD]);
-    }
-    if args.rigidity == RigidityArg::Gt {
-        needed.push(topics::GT_RIGIDITY);
-    }
-    for topic in &needed {
-        if !log.topics.iter().any(|t| &t.topic == topic) {
-            anyhow::bail!(
-                "{}: the log has no ground truth on {topic} (needed by {}); logs made by `rigidflow synth` have it",
-                input.display(),
-                if topic.contains("flow") { "--flow gt" } else { "--rigidity gt" }
-            );
-        }
-    }
-    let stages = Stages {
-        flow: flow_stage(args, Some(reader))?,
-        rigidity: rigidity_stage(args, Some(reader))?,
-        pose: pose_stage(args),
-    };
-    let sources = Sources {
-        flow: match args.flow {
-            FlowArg::Dis => "dis",
-            FlowArg::Gt => "gt",
-        },
-        rigidity: rigidity_name(args.rigidity),
-        pose: args.pose.name(),
-    };
-    Ok((stages, sources))
-}
-
-/// The name of a rigidity source in `PairStats.rigidity_source`.
-pub fn rigidity_name(rigidity: RigidityArg) -> &'static str {
-    match rigidity {
-        RigidityArg::Rtn => "rtn",
-        RigidityArg::Gt => "gt",
-        RigidityArg::None => "none",
-    }
-}
-
-/// The flow stage for the settings; ground-truth flow reads `reader`.
-pub fn flow_stage(args: &PipelineArgs, reader: Option<&LogReader>) -> anyhow::Result<FlowStage> {
-    let flow: Box<dyn PairFlow> = match (args.flow, reader) {
-        (FlowArg::Dis, _) => Box::new(
-            args.dis
-                .dis(crate::cli::DisPresetArg::Auto)
-                .context("DIS parameters")?,
-        ),
-        (FlowArg::Gt, Some(reader)) => Box::new(GroundTruthFlow::new(reader)?),
-        (FlowArg::Gt, None) => anyhow::bail!("--flow gt needs the input log"),
-    };
-    Ok(FlowStage::new(flow))
-}
-
-/// The rigidity stage for the settings; ground-truth rigidity reads `reader`.
-pub fn rigidity_stage(
-    args: &PipelineArgs,
-    reader: Option<&LogReader>,
-) -> anyhow::Result<RigidityStage> {
-    // `--rtn-output-size` with another source is refused in main (PipelineArgs::check).
-    let source = match (args.rigidity, reader) {
-        (RigidityArg::Rtn, _) => RigiditySource::Rtn(Box::new(
-            load_model(args.model.as_deref())?
-                .with_output_size(args.rtn_output_size)
-                .context("--rtn-output-size")?,
-        )),
-        (RigidityArg::Gt, Some(reader)) => {
-            RigiditySource::GroundTruth(Box::new(AuxReader::new(reader, &[topics::GT_RIGIDITY])?))
-        }
-        (RigidityArg::Gt, None) => anyhow::bail!("--rigidity gt needs the input log"),
-        (RigidityArg::None, _) => RigiditySource::None,
-    };
-    Ok(RigidityStage::new(source))
-}
-
-/// The pose stage for the settings.
-pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
-    let mut pose = PoseConfig {
-        method: args.pose,
-        // The geometric check is for a learned mask; ground truth stays as it is.
-        verify: (args.rigidity == RigidityArg::Rtn && !args.no_rigidity_check)
-            .then(VerifyConfig::default),
-        // The alignment corrects the errors of estimated flow; oracle flow has none.
-        direct: (!args.no_dense_alignment && args.flow != FlowArg::Gt).then(DirectConfig::default),
-        output_rigid_from: output_rigid_from(args.rigid_probability),
-        // For a learned mask, like the check; ground truth stays as it is.
-        depth_guide: (args.rigidity == RigidityArg::Rtn && !args.no_depth_guide)
-            .then(DepthGuideConfig::default),
-        ..PoseConfig::default()
-    };
-    pose.ransac.seed = args.ransac_seed;
-    PoseStage::new(pose)
-}
-
-/// The graded-mask value (probability × 255, see `rtn::model::RtnOutput`) from which the
-/// output calls a pixel rigid: the smallest value whose probability is at least `p`.
-fn output_rigid_from(p: f64) -> u8 {
-    (p * 255.0).ceil().clamp(1.0, 255.0) as u8
 }
 
 /// Counts of the notes the pose stage left on pairs.
@@ -667,95 +343,6 @@ fn summary_line(report: &RunReport, notes: &Notes, skipped_frames: u64, elapsed:
     )
 }
 
-/// The shipped RTN model (models/rtn.safetensors; see models/README.md).
-pub const SHIPPED_MODEL: &[u8] = include_bytes!("../../models/rtn.safetensors");
-
-/// The RTN model at `path`, or the shipped one.
-pub fn load_model(path: Option<&std::path::Path>) -> anyhow::Result<RtnModel> {
-    match path {
-        Some(p) => {
-            RtnModel::load(p).with_context(|| format!("loading the RTN model {}", p.display()))
-        }
-        None => {
-            let tensors =
-                candle_core::safetensors::load_buffer(SHIPPED_MODEL, &candle_core::Device::Cpu)
-                    .context("reading the shipped RTN model")?;
-            RtnModel::from_named(tensors).context("the shipped RTN model")
-        }
-    }
-}
-
-/// The hash of the input log: computed before the run (`--skip-existing`) or on a
-/// thread beside it, which a signal cancels.
-pub enum InputHash {
-    /// Computed.
-    Done((String, u64)),
-    /// Being computed (`None`: cancelled).
-    Running(std::thread::JoinHandle<Result<Option<(String, u64)>, LogError>>),
-}
-
-impl InputHash {
-    /// Starts hashing `input` on a thread of its own, given up once `cancel` is set.
-    pub fn start(input: &Path, cancel: &Arc<AtomicBool>) -> Self {
-        let (path, cancel) = (input.to_path_buf(), Arc::clone(cancel));
-        InputHash::Running(std::thread::spawn(move || {
-            provenance::sha256_file_until(&path, &cancel)
-        }))
-    }
-
-    /// Sets the input of `provenance`, waiting for the hash if need be. Without one (an
-    /// interrupted run, an input that could not be read again) the record names the
-    /// input only, and says why on stderr.
-    pub fn record(self, input: &Path, provenance: &mut Provenance) {
-        let hash = match self {
-            InputHash::Done(h) => Ok(Some(h)),
-            InputHash::Running(thread) => thread.join().unwrap_or_else(|_| {
-                Err(LogError::Content {
-                    path: input.to_path_buf(),
-                    detail: "the hashing thread panicked".into(),
-                })
-            }),
-        };
-        match hash {
-            Ok(Some(h)) => provenance.set_input(input, h),
-            Ok(None) => provenance.set_input_name(input),
-            Err(e) => {
-                eprintln!("rigidflow: the output's provenance names no input hash: {e}");
-                provenance.set_input_name(input);
-            }
-        }
-    }
-}
-
-/// The provenance a run with these settings will write (without its input and status):
-/// version, commit, `command`, the settings that shape the output (`extra`: stream
-/// selection, intrinsics, compression), the outputs and the model.
-pub fn planned_provenance(
-    command: &str,
-    pipeline: &PipelineArgs,
-    extra: Vec<String>,
-) -> anyhow::Result<Provenance> {
-    let config = [pipeline.output_config_args(), extra].concat();
-    let mut p = Provenance::new(command, &config, &pipeline.outputs.to_string());
-    if pipeline.rigidity == RigidityArg::Rtn {
-        match &pipeline.model {
-            Some(path) => {
-                let bytes = std::fs::read(path)
-                    .with_context(|| format!("reading the RTN model {}", path.display()))?;
-                let name = path
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                p.set_model(&name, &bytes);
-            }
-            None => p.set_model("shipped", SHIPPED_MODEL),
-        }
-    } else {
-        p.set(provenance::keys::MODEL, "none");
-    }
-    Ok(p)
-}
-
 /// Why `output` needs no new run for `planned`, if it does not: it is a finished log whose
 /// provenance is a complete run with the same settings and input.
 fn already_done(output: &Path, planned: &Provenance) -> Option<&'static str> {
@@ -764,50 +351,4 @@ fn already_done(output: &Path, planned: &Provenance) -> Option<&'static str> {
     found
         .is_complete_run_of(planned)
         .then_some("already holds a complete run of this input with these settings")
-}
-
-/// The frame id of the input's colour images (the camera's optical frame, as the
-/// input's `/tf` names it), or [`crate::import::CAMERA_FRAME`] when unknown.
-pub fn color_frame_id(log: &LogScan, streams: &crate::log::RgbdStreams) -> String {
-    log.topics
-        .iter()
-        .find(|t| t.topic == streams.color_topic)
-        .and_then(|t| t.frame_id.clone())
-        .filter(|f| !f.is_empty())
-        .unwrap_or_else(|| crate::import::CAMERA_FRAME.to_string())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::cli::{Cli, Command};
-    use crate::refine::pair::DEFAULT_OUTPUT_RIGID_FROM;
-    use clap::Parser;
-
-    fn rigid_probability(extra: &[&str]) -> Result<f64, clap::Error> {
-        let argv = [&["rigidflow", "process", "in.mcap"], extra].concat();
-        match Cli::try_parse_from(argv)?.command {
-            Some(Command::Process(a)) => Ok(a.pipeline.rigid_probability),
-            other => panic!("parsed as {other:?}"),
-        }
-    }
-
-    /// The CLI's default probability is the library's default threshold, 0.5 is the
-    /// network's own decision (128), and values outside (0, 1] are refused.
-    #[test]
-    fn the_rigid_probability_maps_to_the_output_threshold() {
-        assert_eq!(
-            output_rigid_from(rigid_probability(&[]).unwrap()),
-            DEFAULT_OUTPUT_RIGID_FROM
-        );
-        assert_eq!(output_rigid_from(0.5), crate::refine::RIGID_FROM);
-        assert_eq!(output_rigid_from(1.0), 255);
-        assert_eq!(output_rigid_from(1e-9), 1);
-        for bad in ["0", "1.5", "-0.2", "NaN", "half"] {
-            assert!(
-                rigid_probability(&["--rigid-probability", bad]).is_err(),
-                "{bad}"
-            );
-        }
-    }
 }

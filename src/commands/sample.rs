@@ -1,40 +1,21 @@
 //! `rigidflow` with no command: the main job on the built-in sample, a five-frame TUM
 //! RGB-D excerpt at 160×120 written by Foxglove's Python MCAP writer
 //! (`samples/tum_fr1_160x120.mcap`, made by `scripts/make_sample.py`). It is embedded in
-//! the binary so the command works from any directory. The sample is processed with the
-//! defaults of `rigidflow process`, and the camera motion of each pair is printed.
+//! the binary (`crate::app::sample`) so the command works from any directory. The sample
+//! is processed with the defaults of `rigidflow process`, and the camera motion of each
+//! pair is printed.
 
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 use clap::Parser;
 
 use super::Outcome;
+use crate::app::sample::{sample_dir, write_sample};
 use crate::cli::{Cli, Command};
 use crate::log::ros::{self, decode_cdr};
 use crate::log::scan::se3_of;
 use crate::log::{topics, LogReader};
-
-/// The built-in sample log.
-pub const SAMPLE_MCAP: &[u8] = include_bytes!("../../samples/tum_fr1_160x120.mcap");
-
-/// The folder the sample run writes into (under the system temp dir).
-pub fn sample_dir() -> PathBuf {
-    std::env::temp_dir().join("rigidflow-sample")
-}
-
-/// Writes the sample log into [`sample_dir`] and returns its path.
-pub fn write_sample() -> anyhow::Result<PathBuf> {
-    let dir = sample_dir();
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let path = dir.join("tum_fr1_160x120.mcap");
-    let mut f =
-        std::fs::File::create(&path).with_context(|| format!("writing {}", path.display()))?;
-    f.write_all(SAMPLE_MCAP)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(path)
-}
 
 fn print_pairs(out: &Path) -> anyhow::Result<()> {
     let reader = LogReader::open(out)?;

@@ -6,6 +6,8 @@
 use anyhow::Context;
 
 use super::Outcome;
+use crate::app::stages::{flow_stage, pose_stage, rigidity_stage};
+use crate::app::{interrupt_flag, set_threads};
 use crate::cli::{FlowArg, RigidityArg, StageArgs, StageName};
 use crate::log::LogReader;
 use crate::pipeline::graph::{self, GraphConfig, OneStage};
@@ -13,8 +15,8 @@ use crate::pipeline::transport::Transport;
 
 /// Runs `stage`.
 pub fn run(args: &StageArgs) -> anyhow::Result<Outcome> {
-    let stop = super::process::interrupt_flag()?;
-    super::process::set_threads(args.pipeline.threads)?;
+    let stop = interrupt_flag()?;
+    set_threads(args.pipeline.threads)?;
     let p = &args.pipeline;
     let needs_log = (args.name == StageName::Flow && p.flow == FlowArg::Gt)
         || (args.name == StageName::Rigidity && p.rigidity == RigidityArg::Gt);
@@ -27,9 +29,9 @@ pub fn run(args: &StageArgs) -> anyhow::Result<Outcome> {
     };
     let reader = reader.as_ref();
     let stage = match args.name {
-        StageName::Flow => OneStage::Flow(super::process::flow_stage(p, reader)?),
-        StageName::Rigidity => OneStage::Rigidity(super::process::rigidity_stage(p, reader)?),
-        StageName::Pose => OneStage::Pose(Box::new(super::process::pose_stage(p))),
+        StageName::Flow => OneStage::Flow(flow_stage(p, reader)?),
+        StageName::Rigidity => OneStage::Rigidity(rigidity_stage(p, reader)?),
+        StageName::Pose => OneStage::Pose(Box::new(pose_stage(p))),
     };
     let transport = Transport::iceoryx2(&args.run_id).context("joining the iceoryx2 services")?;
     let cfg = if args.live {
