@@ -23,7 +23,7 @@ use crate::log::rgbd::RgbdReader;
 use crate::log::scan::scan;
 use crate::log::{topics, LogReader};
 use crate::motion;
-use crate::refine::pair::PoseMethod;
+use crate::outputs::read::{has_estimate, has_topic, OutputMessages};
 
 pub mod poses;
 
@@ -384,11 +384,7 @@ fn evaluate_synth_log(
         ],
     )?;
     let out_reader = LogReader::open(output)?;
-    let has = |topic: &str| {
-        out_reader
-            .summary()
-            .is_none_or(|s| s.channels.values().any(|c| c.topic == topic))
-    };
+    let has = |topic: &str| has_topic(&out_reader, topic);
     let (has_flow, has_ef, has_psf) = (
         has(topics::OPTICAL_FLOW),
         has(topics::EGO_FLOW),
@@ -409,7 +405,7 @@ fn evaluate_synth_log(
         topics::CAMERA_MOTION,
         topics::STATS,
     ];
-    let mut out = AuxReader::new(&out_reader, &out_topics)?;
+    let mut out = OutputMessages::new(&out_reader, &out_topics)?;
     let mut pairs = Vec::new();
     let mut missing = 0usize;
     let mut missing_buckets = [0usize; 3];
@@ -467,7 +463,7 @@ fn evaluate_synth_log(
                     refined,
                     pose_source,
                     ..
-                }) => refined || pose_source == PoseMethod::Rtn.name(),
+                }) => has_estimate(refined, &pose_source),
                 _ => false,
             };
             let gt_ef = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &gt_c1)?;

@@ -4,10 +4,11 @@
 //! camera motion C1, the stats) it writes standard messages that Foxglove and Rerun draw
 //! as they are: the composed trajectory on `/tf` ([`trajectory`]), frame t's points with
 //! rigidity and scene flow as a `PointCloud2` ([`points`]), and JPEG renderings
-//! ([`renderings`]).
+//! ([`renderings`]). [`read`] reads the output log back, for `view` and `eval`.
 
 pub mod points;
 pub mod provenance;
+pub mod read;
 pub mod renderings;
 pub mod selection;
 pub mod trajectory;

@@ -17,11 +17,11 @@ use crate::eval::{
     compose_motions, relative_pose_error, summarize_windows, window_errors, PoseTrack,
     RelativePoseError, TrajectoryFrame, DEFAULT_MAX_GAP_NS, DEFAULT_MAX_OUTSIDE_NS,
 };
-use crate::log::auxiliary::{AuxMessage, AuxReader};
+use crate::log::auxiliary::AuxMessage;
 use crate::log::scan::{LogScan, StampedTransform};
 use crate::log::{topics, LogReader};
+use crate::outputs::read::{has_estimate, OutputMessages};
 use crate::refine::is_rigid;
-use crate::refine::pair::PoseMethod;
 
 /// The `kind` of a pose-only report in its JSON.
 pub const KIND: &str = "poses";
@@ -248,7 +248,7 @@ pub(super) fn evaluate_log(
         track.world_from_camera_at(stamp_ns, DEFAULT_MAX_OUTSIDE_NS, DEFAULT_MAX_GAP_NS)
     };
     let out_reader = LogReader::open(output)?;
-    let mut out = AuxReader::new(
+    let mut out = OutputMessages::new(
         &out_reader,
         &[topics::CAMERA_MOTION, topics::RIGIDITY, topics::STATS],
     )?;
@@ -269,7 +269,7 @@ pub(super) fn evaluate_log(
                 stamp_next_ns,
                 ..
             }) => (
-                refined || pose_source == PoseMethod::Rtn.name(),
+                has_estimate(refined, &pose_source),
                 stamp_next_ns.unwrap_or(w[1].color_stamp_ns),
             ),
             _ => (false, w[1].color_stamp_ns),
