@@ -20,8 +20,11 @@ use std::sync::Arc;
 use anyhow::Context;
 
 use crate::cli::TransportArg;
+use crate::frame::RgbdFrame;
 use crate::pipeline::graph::PipelineError;
+use crate::pipeline::messages::PairMsg;
 use crate::pipeline::transport::{shm, Transport};
+use crate::viz::PairRecord;
 
 /// A source or sink failure as a pipeline error.
 pub fn edge(e: impl std::fmt::Display) -> PipelineError {
@@ -76,5 +79,33 @@ pub fn open_transport(kind: TransportArg) -> anyhow::Result<Transport> {
             }
             Ok(t)
         }
+    }
+}
+
+/// A pair as the graph's sink hands it to the recording: the stage result, frame t when
+/// it was kept, and the wall-clock milliseconds (the stages', which travelled with the
+/// pair, then the sink's own `sink_ms`).
+pub fn pair_record(
+    pair: PairMsg,
+    frame0: Option<RgbdFrame>,
+    sink_ms: Vec<(&'static str, f64)>,
+) -> PairRecord {
+    let m = pair.stage_ms;
+    let stage_ms = [
+        ("flow", m.flow),
+        ("rigidity", m.rigidity),
+        ("pose_compose", m.pose_compose),
+    ]
+    .into_iter()
+    .chain(sink_ms)
+    .collect();
+    PairRecord {
+        pair_index: pair.pair_index,
+        stamp0_ns: pair.stamp_ns,
+        stamp1_ns: pair.stamp_next_ns,
+        frame0,
+        optical_flow: pair.optical_flow,
+        result: pair.result,
+        stage_ms,
     }
 }

@@ -19,7 +19,7 @@ use super::Outcome;
 use crate::app::frames::{color_frame_id, KeptFrames};
 use crate::app::provenance::{planned_provenance, InputHash};
 use crate::app::stages::{build_stages, stages_without_log};
-use crate::app::{edge, interrupt_flag, set_threads};
+use crate::app::{edge, interrupt_flag, pair_record, set_threads};
 use crate::cli::{LiveArgs, TransportArg};
 use crate::frame::RgbdFrame;
 use crate::log::discovery::scan_input;
@@ -242,7 +242,8 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         }
         if let Some(rec) = recorder.as_mut() {
             let latency = vec![("latency", latencies_ms.last().copied().unwrap_or(f64::NAN))];
-            rec.log_pair(pair, frame0, latency).map_err(edge)?;
+            rec.log_pair(pair_record(pair, frame0, latency))
+                .map_err(edge)?;
         }
         Ok(())
     };

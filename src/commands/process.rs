@@ -17,7 +17,7 @@ use crate::app::frames::{color_frame_id, KeptFrames};
 use crate::app::processes::run_in_processes;
 use crate::app::provenance::{planned_provenance, InputHash};
 use crate::app::stages::build_stages;
-use crate::app::{edge, interrupt_flag, open_transport, set_threads};
+use crate::app::{edge, interrupt_flag, open_transport, pair_record, set_threads};
 use crate::cli::ProcessArgs;
 use crate::log::discovery::scan_input;
 use crate::log::rgbd::RgbdReader;
@@ -189,7 +189,7 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
                     t.duration_since(last_pair_at).as_secs_f64() * 1e3,
                 ),
             ];
-            rec.log_pair(pair, frame0, ms).map_err(edge)?;
+            rec.log_pair(pair_record(pair, frame0, ms)).map_err(edge)?;
         }
         last_pair_at = t;
         pairs_written += 1;

@@ -113,7 +113,6 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<Outcome> {
                 frame0: frame0.as_ref(),
                 optical_flow: &pair.optical_flow,
                 result: &pair.result,
-                pipeline_ms: None,
                 stage_ms: &[],
             };
             recorder.log_pair(&view).with_context(|| {

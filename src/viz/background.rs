@@ -10,15 +10,13 @@
 use std::sync::mpsc::{sync_channel, SyncSender};
 use std::thread::JoinHandle;
 
-use super::{PairView, Recorder, VizArgs, VizError};
-use crate::frame::RgbdFrame;
-use crate::pipeline::messages::PairMsg;
+use super::{PairRecord, Recorder, VizArgs, VizError};
 
 /// Pairs that may wait for the recording thread.
 pub const QUEUE: usize = 8;
 
-/// One pair for the recording: the result, frame t (when kept), the sink's own timings.
-type Job = (PairMsg, Option<RgbdFrame>, Vec<(&'static str, f64)>);
+/// One pair for the recording: the result, frame t (when kept), the timings.
+type Job = PairRecord;
 
 /// A [`Recorder`] fed from another thread.
 pub struct BackgroundRecorder {
@@ -71,9 +69,8 @@ impl BackgroundRecorder {
                 // While the run reads and matches its first pair: the colour table the
                 // flow pictures need, built here rather than on the first pair's time.
                 super::images::FlowColorTable::shared();
-                for (pair, frame0, ms) in queue {
-                    let view = PairView::from_pair_msg(&pair, frame0.as_ref(), &ms);
-                    if let Err(e) = recorder.log_pair(&view) {
+                for pair in queue {
+                    if let Err(e) = recorder.log_pair(&pair.view()) {
                         recorder.abandon();
                         return Err(e);
                     }
@@ -104,16 +101,11 @@ impl BackgroundRecorder {
 
     /// Hands a pair to the recording; fails with the recording's own error once it has
     /// failed.
-    pub fn log_pair(
-        &mut self,
-        pair: PairMsg,
-        frame0: Option<RgbdFrame>,
-        stage_ms: Vec<(&'static str, f64)>,
-    ) -> Result<(), VizError> {
+    pub fn log_pair(&mut self, pair: PairRecord) -> Result<(), VizError> {
         let sent = self
             .jobs
             .as_ref()
-            .is_some_and(|jobs| jobs.send((pair, frame0, stage_ms)).is_ok());
+            .is_some_and(|jobs| jobs.send(pair).is_ok());
         if sent {
             return Ok(());
         }

@@ -39,7 +39,7 @@ pub mod trajectory;
 use std::path::PathBuf;
 
 pub use background::BackgroundRecorder;
-pub use recorder::{GroundTruthView, PairView, Recorder};
+pub use recorder::{GroundTruthView, PairRecord, PairView, Recorder};
 pub use trajectory::CameraTrajectory;
 
 /// The gRPC address of a viewer started with plain `rerun` on this machine (Rerun's default

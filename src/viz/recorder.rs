@@ -16,7 +16,6 @@ use super::trajectory::{relative_to_first, CameraTrajectory};
 use super::{paths, VizArgs, VizError};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, FlowField, Mask, Plane, RgbdFrame};
-use crate::pipeline::messages::StageMs;
 use crate::refine::pair::{rigid_ratio, PairResult};
 
 /// The colour of the camera's trajectory line (neither class colour: it is no point).
@@ -50,34 +49,48 @@ pub struct PairView<'a> {
     pub optical_flow: &'a FlowField,
     /// The pair's camera motion, motion fields, rigidity and statistics.
     pub result: &'a PairResult,
-    /// The pipeline stages' wall-clock milliseconds on this pair (`stats/ms/flow`,
-    /// `rigidity`, `pose_compose`), as they travelled with the pair; `None` when unknown.
-    pub pipeline_ms: Option<StageMs>,
-    /// Further wall-clock milliseconds (`stats/ms/<name>`, e.g. the sink's `write` and
-    /// `pair_interval`); empty when unknown.
+    /// Wall-clock milliseconds spent on this pair (`stats/ms/<name>`: the pipeline
+    /// stages' `flow`, `rigidity`, `pose_compose` as they travelled with the pair, then
+    /// e.g. the sink's `write` and `pair_interval`); empty when unknown.
     pub stage_ms: &'a [(&'a str, f64)],
 }
 
-impl<'a> PairView<'a> {
-    /// The view of a pair as the graph's sink has it: the stage result (with the stages'
-    /// times), frame t when it was kept for the recording, and the sink's own figures.
-    pub fn from_pair_msg(
-        msg: &'a crate::pipeline::messages::PairMsg,
-        frame0: Option<&'a RgbdFrame>,
-        stage_ms: &'a [(&'a str, f64)],
-    ) -> Self {
-        Self {
-            pair_index: msg.pair_index,
-            stamp0_ns: msg.stamp_ns,
-            stamp1_ns: msg.stamp_next_ns,
-            frame0,
-            optical_flow: &msg.optical_flow,
-            result: &msg.result,
-            pipeline_ms: Some(msg.stage_ms),
-            stage_ms,
+/// One pair's results, owned: what a run hands to the [`super::BackgroundRecorder`]
+/// (the graph's sink builds it from the pair message it received).
+#[derive(Clone, Debug)]
+pub struct PairRecord {
+    /// Index of the pair in the stream, from 0.
+    pub pair_index: u64,
+    /// Frame t's header stamp.
+    pub stamp0_ns: u64,
+    /// Frame t+1's header stamp.
+    pub stamp1_ns: u64,
+    /// Frame t, when it was kept for the recording.
+    pub frame0: Option<RgbdFrame>,
+    /// Forward optical flow of frame t.
+    pub optical_flow: FlowField,
+    /// The pair's camera motion, motion fields, rigidity and statistics.
+    pub result: PairResult,
+    /// Wall-clock milliseconds spent on this pair, as in [`PairView::stage_ms`].
+    pub stage_ms: Vec<(&'static str, f64)>,
+}
+
+impl PairRecord {
+    /// The record as a [`PairView`].
+    pub fn view(&self) -> PairView<'_> {
+        PairView {
+            pair_index: self.pair_index,
+            stamp0_ns: self.stamp0_ns,
+            stamp1_ns: self.stamp1_ns,
+            frame0: self.frame0.as_ref(),
+            optical_flow: &self.optical_flow,
+            result: &self.result,
+            stage_ms: &self.stage_ms,
         }
     }
+}
 
+impl<'a> PairView<'a> {
     /// The view of a pair as `process` has it: both frames, the flow and the result.
     pub fn new(
         pair_index: u64,
@@ -94,7 +107,6 @@ impl<'a> PairView<'a> {
             frame0: Some(frame0),
             optical_flow,
             result,
-            pipeline_ms: None,
             stage_ms,
         }
     }
@@ -327,15 +339,8 @@ impl Recorder {
         self.log_scalar("iterations", r.iterations as f64)?;
         self.log_scalar("refined", if r.refined { 1.0 } else { 0.0 })?;
         self.log_scalar("flow_scale_px", f64::from(scale_px))?;
-        let pipeline = pair.pipeline_ms.map(|m| {
-            [
-                ("flow", m.flow),
-                ("rigidity", m.rigidity),
-                ("pose_compose", m.pose_compose),
-            ]
-        });
         let own = [("rrd", started.elapsed().as_secs_f64() * 1e3)];
-        let stages = pipeline.iter().flatten().chain(pair.stage_ms).chain(&own);
+        let stages = pair.stage_ms.iter().chain(&own);
         for (stage, ms) in stages {
             let entity = paths::stage_ms(stage);
             self.rec
