@@ -2,12 +2,13 @@
 
 use std::path::PathBuf;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, Parser, Subcommand};
 
 use crate::camera::Intrinsics;
 use crate::import::DepthEncoding;
 use crate::log::{OutputCompression, RgbdOptions};
 use crate::refine::pair::PoseMethod;
+use crate::viz::{VizOptions, DEFAULT_CONNECT_URL};
 
 /// Per-pixel rigidity, camera motion and 3D scene flow from RGB-D logs.
 ///
@@ -78,7 +79,121 @@ pub enum Command {
     /// occlusion, camera motion), REFRESH-like, into a log; or a training set of pairs.
     Synth(SynthArgs),
     /// Turn a rigidflow output log (and its input) into a Rerun recording.
-    View(crate::commands::view::ViewArgs),
+    View(ViewArgs),
+}
+
+/// Why a command line does not parse (clap's error: its message and exit code).
+pub type ParseError = clap::Error;
+
+impl Cli {
+    /// The process's command line; on bad arguments, clap's usage error and exit 2.
+    pub fn from_env() -> Self {
+        <Self as Parser>::parse()
+    }
+
+    /// Parses `args` (the program's name first).
+    pub fn parse_args<I, T>(args: I) -> Result<Self, ParseError>
+    where
+        I: IntoIterator<Item = T>,
+        T: Into<std::ffi::OsString> + Clone,
+    {
+        <Self as Parser>::try_parse_from(args)
+    }
+
+    /// Ends the process as clap ends it on a bad combination of arguments: `why` with
+    /// the usage, exit 2.
+    pub fn refuse(why: impl std::fmt::Display) -> ! {
+        Self::command()
+            .error(clap::error::ErrorKind::ArgumentConflict, why)
+            .exit()
+    }
+}
+
+/// Command-line flags of the Rerun output, shared by `process`, `live`, `synth`, `eval` and
+/// `view` (flattened into their argument structs). At most one sink.
+#[derive(clap::Args, Clone, Debug)]
+pub struct VizArgs {
+    /// Write a Rerun recording (.rrd). It is written as OUT.rrd.partial and renamed when
+    /// complete, so a file at OUT.rrd is never half-written.
+    #[arg(long, value_name = "OUT.rrd", conflicts_with_all = ["connect", "spawn"])]
+    pub rrd: Option<PathBuf>,
+    /// Stream to a running Rerun viewer over gRPC (default: rerun+http://127.0.0.1:9876/proxy,
+    /// a viewer started with `rerun` on this machine). Give another with --connect=URL.
+    #[arg(
+        long,
+        value_name = "URL",
+        num_args = 0..=1,
+        require_equals = true,
+        default_missing_value = DEFAULT_CONNECT_URL,
+        conflicts_with = "spawn"
+    )]
+    pub connect: Option<String>,
+    /// Start a Rerun viewer (the `rerun` executable on PATH, version 0.36.3) and stream to it.
+    #[arg(long)]
+    pub spawn: bool,
+    /// Log images at 1/N of their size (each side), to make recordings smaller.
+    #[arg(long, value_name = "N", default_value_t = 1,
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub viz_scale: u32,
+    /// Log the colour image and the flow pictures as JPEG of this quality (1-100) instead of
+    /// raw RGB (depth and rigidity stay lossless).
+    #[arg(long, value_name = "QUALITY", value_parser = clap::value_parser!(u8).range(1..=100))]
+    pub viz_jpeg: Option<u8>,
+    /// Back-project every N-th pixel (each side) into `world/points`; `world/scene_flow`
+    /// uses every 2N-th.
+    #[arg(long, value_name = "N", default_value_t = 4,
+          value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub viz_points_stride: u32,
+}
+
+impl Default for VizArgs {
+    fn default() -> Self {
+        Self {
+            rrd: None,
+            connect: None,
+            spawn: false,
+            viz_scale: 1,
+            viz_jpeg: None,
+            viz_points_stride: 4,
+        }
+    }
+}
+
+impl VizArgs {
+    /// True when one of --rrd, --connect, --spawn was given.
+    pub fn wants_recording(&self) -> bool {
+        self.options().wants_recording()
+    }
+
+    /// The recording these flags ask for.
+    pub fn options(&self) -> VizOptions {
+        VizOptions {
+            rrd: self.rrd.clone(),
+            connect: self.connect.clone(),
+            spawn: self.spawn,
+            scale: self.viz_scale,
+            jpeg_quality: self.viz_jpeg,
+            points_stride: self.viz_points_stride,
+        }
+    }
+}
+
+/// `rigidflow view`.
+#[derive(Debug, Args)]
+pub struct ViewArgs {
+    /// A rigidflow output log (written by `process`).
+    #[arg(value_name = "OUT.mcap")]
+    pub output: PathBuf,
+    /// The input log OUT.mcap was made from: adds colour, depth, the camera frustum, the
+    /// point cloud and the scene-flow arrows.
+    #[arg(long, value_name = "IN.mcap")]
+    pub input: Option<PathBuf>,
+    /// Stream selection in the input log (as `process` was given).
+    #[command(flatten)]
+    pub stream: StreamArgs,
+    /// Where the recording goes (default: OUT.rrd beside OUT.mcap) and how it is logged.
+    #[command(flatten)]
+    pub viz: VizArgs,
 }
 
 /// How to find the RGB-D stream in a log.
@@ -208,10 +323,51 @@ pub struct ImportArgs {
     pub fps: f64,
     /// How depth is written (default 16UC1 millimetres; Sintel 32FC1 metres).
     #[arg(long, value_enum)]
-    pub depth_encoding: Option<DepthEncoding>,
+    pub depth_encoding: Option<DepthEncodingArg>,
     /// Chunk compression.
-    #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
-    pub compression: OutputCompression,
+    #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
+    pub compression: CompressionArg,
+}
+
+/// Chunk compression of an output log ([`OutputCompression`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CompressionArg {
+    /// Uncompressed chunks (fastest to write and read).
+    None,
+    /// zstd chunks (smallest files).
+    Zstd,
+    /// lz4 chunks (fast, moderately small).
+    Lz4,
+}
+
+impl From<CompressionArg> for OutputCompression {
+    fn from(c: CompressionArg) -> Self {
+        match c {
+            CompressionArg::None => OutputCompression::None,
+            CompressionArg::Zstd => OutputCompression::Zstd,
+            CompressionArg::Lz4 => OutputCompression::Lz4,
+        }
+    }
+}
+
+/// How depth is written to the log ([`DepthEncoding`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DepthEncodingArg {
+    /// `16UC1` millimetres (RealSense's encoding; rounds to 1 mm, up to 65.5 m).
+    #[value(name = "16UC1")]
+    U16Mm,
+    /// `32FC1` metres (exact).
+    #[value(name = "32FC1")]
+    F32M,
+}
+
+impl From<DepthEncodingArg> for DepthEncoding {
+    fn from(d: DepthEncodingArg) -> Self {
+        match d {
+            DepthEncodingArg::U16Mm => DepthEncoding::U16Mm,
+            DepthEncodingArg::F32M => DepthEncoding::F32M,
+        }
+    }
 }
 
 /// The non-rigid buckets of `synth`.
@@ -295,11 +451,11 @@ pub struct SynthArgs {
     #[arg(long, value_enum, value_name = "TRAIT,...", value_delimiter = ',')]
     pub realism: Vec<RealismArg>,
     /// How depth is written.
-    #[arg(long, value_enum, default_value_t = DepthEncoding::F32M)]
-    pub depth_encoding: DepthEncoding,
+    #[arg(long, value_enum, default_value_t = DepthEncodingArg::F32M)]
+    pub depth_encoding: DepthEncodingArg,
     /// Chunk compression.
-    #[arg(long, value_enum, default_value_t = OutputCompression::Zstd)]
-    pub compression: OutputCompression,
+    #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
+    pub compression: CompressionArg,
     /// Also write a contact sheet of the first pair (colour, depth, rigidity, flow) as PNG.
     #[arg(long, value_name = "OUT.png")]
     pub preview: Option<std::path::PathBuf>,
@@ -312,7 +468,7 @@ pub struct SynthArgs {
     pub count: usize,
     /// Rerun recording of the results (file, running viewer or spawned viewer).
     #[command(flatten)]
-    pub viz: crate::viz::VizArgs,
+    pub viz: VizArgs,
 }
 
 /// Where the optical flow comes from.
@@ -322,6 +478,29 @@ pub enum FlowArg {
     Dis,
     /// Ground truth from the log's /gt/optical_flow and /gt/optical_flow_backward (oracle).
     Gt,
+}
+
+/// How the camera motion is estimated ([`PoseMethod`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PoseArg {
+    /// Robust Gauss-Newton on the rigid, consistent correspondences (section 4.2).
+    Refine,
+    /// 3-point RANSAC on the 3D-3D correspondences, refined on its inliers (baseline).
+    Ransac,
+    /// The RTN's own camera motion (section 4.1), unrefined and unaligned: table 2's
+    /// "Our RTN Pose" row. The output mask is the network's, thresholded and snapped to
+    /// the depth edges; nothing checks it against a motion.
+    Rtn,
+}
+
+impl From<PoseArg> for PoseMethod {
+    fn from(p: PoseArg) -> Self {
+        match p {
+            PoseArg::Refine => PoseMethod::Refine,
+            PoseArg::Ransac => PoseMethod::Ransac,
+            PoseArg::Rtn => PoseMethod::Rtn,
+        }
+    }
 }
 
 /// OpenCV's DIS presets, or a choice between two of them by image size.
@@ -525,8 +704,8 @@ pub struct PipelineArgs {
     /// Camera-motion estimator: the refinement of section 4.2, the 3-point RANSAC baseline,
     /// or the RTN's own pose unrefined (table 2's "Our RTN Pose"; needs --rigidity rtn;
     /// its output mask is the network's, unchecked).
-    #[arg(long, value_enum, default_value_t = PoseMethod::Refine)]
-    pub pose: PoseMethod,
+    #[arg(long, value_enum, default_value_t = PoseArg::Refine)]
+    pub pose: PoseArg,
     /// Seed of the RANSAC baseline (the output is deterministic for a seed).
     #[arg(long, default_value_t = 0)]
     pub ransac_seed: u64,
@@ -590,8 +769,8 @@ pub struct ProcessArgs {
     pub intrinsics: IntrinsicsArgs,
     /// Chunk compression of the output. lz4 by default: the float motion fields hardly
     /// compress, so zstd's smaller files cost more CPU time to write than they save.
-    #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
-    pub compression: OutputCompression,
+    #[arg(long, value_enum, default_value_t = CompressionArg::Lz4)]
+    pub compression: CompressionArg,
     /// Do nothing when OUT already holds a complete run of this input with these
     /// settings (its provenance record: same input hash, configuration, outputs, model,
     /// version and commit); say so on stderr and exit 0. Costs one read of the input to
@@ -604,7 +783,7 @@ pub struct ProcessArgs {
     pub processes: bool,
     /// Rerun recording of the results (file, running viewer or spawned viewer).
     #[command(flatten)]
-    pub viz: crate::viz::VizArgs,
+    pub viz: VizArgs,
 }
 
 /// `rigidflow live`.
@@ -629,8 +808,8 @@ pub struct LiveArgs {
     pub output: Option<PathBuf>,
     /// Chunk compression of --output: lz4 by default, as for `process` (the writer runs
     /// beside the stages, so its CPU time is taken from them).
-    #[arg(long, value_enum, default_value_t = OutputCompression::Lz4)]
-    pub compression: OutputCompression,
+    #[arg(long, value_enum, default_value_t = CompressionArg::Lz4)]
+    pub compression: CompressionArg,
     /// Pairs in the graph at once. 1: each pair has the cores to itself (the lowest
     /// latency); 2: the flow and rigidity of one pair overlap the pose stage of the one
     /// before (more pairs done, each later; docs/benchmarks.md, "Live latency").
@@ -647,7 +826,7 @@ pub struct LiveArgs {
     pub intrinsics: IntrinsicsArgs,
     /// Rerun recording of the results (file, running viewer or spawned viewer).
     #[command(flatten)]
-    pub viz: crate::viz::VizArgs,
+    pub viz: VizArgs,
 }
 
 /// Which stage `rigidflow stage` runs.
@@ -718,7 +897,7 @@ pub struct EvalArgs {
     pub stream: StreamArgs,
     /// Rerun recording of the results (file, running viewer or spawned viewer).
     #[command(flatten)]
-    pub viz: crate::viz::VizArgs,
+    pub viz: VizArgs,
 }
 
 /// `rigidflow train`.
@@ -966,7 +1145,7 @@ impl PipelineArgs {
         if self.rtn_output_size.is_some() && self.rigidity != RigidityArg::Rtn {
             return Err("--rtn-output-size needs --rigidity rtn (it sizes an RTN pass)".into());
         }
-        if self.pose == PoseMethod::Rtn && self.rigidity != RigidityArg::Rtn {
+        if self.pose == PoseArg::Rtn && self.rigidity != RigidityArg::Rtn {
             return Err("--pose rtn needs --rigidity rtn (the pose is the network's)".into());
         }
         Ok(())
@@ -1060,5 +1239,34 @@ impl PipelineArgs {
             a.extend(["--point-stride".into(), n.to_string()]);
         }
         a
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_flags_parse_as_documented() {
+        // --connect alone takes the default URL, --connect=URL another; sinks exclude
+        // each other; scale and JPEG quality are range-checked.
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            viz: VizArgs,
+        }
+        let v = Cli::try_parse_from(["x", "--connect"]).unwrap().viz;
+        assert_eq!(v.connect.as_deref(), Some(DEFAULT_CONNECT_URL));
+        assert!(v.wants_recording());
+        let v = Cli::try_parse_from(["x", "--connect=rerun+http://h:1/proxy"])
+            .unwrap()
+            .viz;
+        assert_eq!(v.connect.as_deref(), Some("rerun+http://h:1/proxy"));
+        assert!(Cli::try_parse_from(["x", "--rrd", "a.rrd", "--spawn"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--viz-scale", "0"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--viz-jpeg", "101"]).is_err());
+        let v = Cli::try_parse_from(["x"]).unwrap().viz;
+        assert!(!v.wants_recording());
+        assert_eq!((v.viz_scale, v.viz_points_stride), (1, 4));
     }
 }

@@ -3,7 +3,6 @@
 
 use std::process::ExitCode;
 
-use clap::{CommandFactory, Parser};
 use rigidflow::cli::{Cli, Command};
 use rigidflow::commands::{self, Outcome};
 
@@ -13,7 +12,7 @@ fn main() -> ExitCode {
     // caught, the write fails with EFBIG instead and is reported like a full disk.
     // SAFETY: the handler does nothing, which is async-signal-safe.
     let _ = unsafe { signal_hook::low_level::register(signal_hook::consts::SIGXFSZ, || {}) };
-    let cli = Cli::parse();
+    let cli = Cli::from_env();
     let pipeline = match &cli.command {
         Some(Command::Process(a)) => Some(&a.pipeline),
         Some(Command::Live(a)) => Some(&a.pipeline),
@@ -26,9 +25,7 @@ fn main() -> ExitCode {
     };
     if let Err(why) = check {
         // A bad combination of arguments: clap's message and exit code (2).
-        Cli::command()
-            .error(clap::error::ErrorKind::ArgumentConflict, why)
-            .exit();
+        Cli::refuse(why);
     }
     rigidflow::log::set_max_record_bytes((cli.max_message_mb << 20) as usize);
     // iceoryx2 reports a missing config file as a warning on every start; its defaults

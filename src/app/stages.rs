@@ -18,7 +18,7 @@ use crate::pipeline::graph::Stages;
 use crate::pipeline::stages::{FlowStage, PoseStage, RigiditySource, RigidityStage};
 use crate::refine::depth_guide::DepthGuideConfig;
 use crate::refine::direct::DirectConfig;
-use crate::refine::pair::{PoseConfig, VerifyConfig};
+use crate::refine::pair::{PoseConfig, PoseMethod, VerifyConfig};
 
 /// The three stages for the settings, and the source names written to `PairStats`.
 pub fn build_stages(
@@ -54,7 +54,7 @@ pub fn build_stages(
             FlowArg::Gt => "gt",
         },
         rigidity: rigidity_name(args.rigidity),
-        pose: args.pose.name(),
+        pose: PoseMethod::from(args.pose).name(),
     };
     Ok((stages, sources))
 }
@@ -70,7 +70,7 @@ pub fn stages_without_log(args: &PipelineArgs) -> anyhow::Result<(Stages, Source
     let sources = Sources {
         flow: "dis",
         rigidity: rigidity_name(args.rigidity),
-        pose: args.pose.name(),
+        pose: PoseMethod::from(args.pose).name(),
     };
     Ok((stages, sources))
 }
@@ -122,7 +122,7 @@ pub fn rigidity_stage(
 /// The pose stage for the settings.
 pub fn pose_stage(args: &PipelineArgs) -> PoseStage {
     let mut pose = PoseConfig {
-        method: args.pose,
+        method: args.pose.into(),
         // The geometric check is for a learned mask; ground truth stays as it is.
         verify: (args.rigidity == RigidityArg::Rtn && !args.no_rigidity_check)
             .then(VerifyConfig::default),
@@ -147,13 +147,12 @@ pub(crate) fn output_rigid_from(p: f64) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::cli::{Cli, Command};
+    use crate::cli::{Cli, Command, ParseError};
     use crate::refine::pair::DEFAULT_OUTPUT_RIGID_FROM;
-    use clap::Parser;
 
-    fn rigid_probability(extra: &[&str]) -> Result<f64, clap::Error> {
+    fn rigid_probability(extra: &[&str]) -> Result<f64, ParseError> {
         let argv = [&["rigidflow", "process", "in.mcap"], extra].concat();
-        match Cli::try_parse_from(argv)?.command {
+        match Cli::parse_args(argv)?.command {
             Some(Command::Process(a)) => Ok(a.pipeline.rigid_probability),
             other => panic!("parsed as {other:?}"),
         }

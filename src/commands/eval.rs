@@ -578,7 +578,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let report = match evaluate(args)? {
         Report::Synth(report) => report,
         Report::Poses(report) => {
-            if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
+            if let Some(rec) = crate::viz::Recorder::open(&args.viz.options(), "rigidflow")? {
                 poses::log_to_rerun(rec, &report)?;
             }
             if args.json {
@@ -589,7 +589,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             return Ok(Outcome::Complete);
         }
     };
-    if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
+    if let Some(rec) = crate::viz::Recorder::open(&args.viz.options(), "rigidflow")? {
         log_to_rerun(rec, &report)?;
     }
     if args.json {

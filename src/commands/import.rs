@@ -20,15 +20,18 @@ pub fn run(args: &ImportArgs) -> anyhow::Result<Outcome> {
         ImportFormat::Sintel => import::sintel::plan(&args.dir, k, args.fps),
         ImportFormat::Redwood => import::redwood::plan(&args.dir, k, args.fps),
     }?;
-    let depth_encoding = args.depth_encoding.unwrap_or(match args.format {
-        ImportFormat::Sintel => DepthEncoding::F32M,
-        _ => DepthEncoding::U16Mm,
-    });
+    let depth_encoding = args.depth_encoding.map_or(
+        match args.format {
+            ImportFormat::Sintel => DepthEncoding::F32M,
+            _ => DepthEncoding::U16Mm,
+        },
+        DepthEncoding::from,
+    );
     let bar = super::progress_bar(plan.items.len() as u64, "importing");
     let summary = import::write_plan(
         &plan,
         &args.output,
-        args.compression,
+        args.compression.into(),
         depth_encoding,
         |done, _| bar.set_position(done as u64),
     )

@@ -69,7 +69,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
         (Some(r), Some(log), Some(path)) => build_stages(p, r, log, path)?,
         _ => stages_without_log(p)?,
     };
-    let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz, "rigidflow")?;
+    let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz.options(), "rigidflow")?;
     let mut provenance = planned_provenance(
         "live",
         p,
@@ -108,7 +108,7 @@ pub fn run(args: &LiveArgs) -> anyhow::Result<Outcome> {
     let mut writer = args
         .output
         .as_deref()
-        .map(|o| LogWriter::create_dropping_cache(o, args.compression))
+        .map(|o| LogWriter::create_dropping_cache(o, args.compression.into()))
         .transpose()?
         .map(|w| {
             crate::outputs::PairWriter::new(

@@ -112,10 +112,10 @@ pub fn run(args: &ProcessArgs) -> anyhow::Result<Outcome> {
         Some(open_transport(pipeline.transport)?)
     };
 
-    let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz, "rigidflow")?;
+    let mut recorder = crate::viz::BackgroundRecorder::start(&args.viz.options(), "rigidflow")?;
     let frame_id = color_frame_id(&log, &streams);
     let mut writer = PairWriter::new(
-        LogWriter::create_dropping_cache(&output, args.compression)?,
+        LogWriter::create_dropping_cache(&output, args.compression.into())?,
         pipeline.outputs.clone(),
         &frame_id,
         pipeline.point_stride.map(usize::from),

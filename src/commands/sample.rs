@@ -8,7 +8,6 @@
 use std::path::Path;
 
 use anyhow::Context;
-use clap::Parser;
 
 use super::Outcome;
 use crate::app::sample::{sample_dir, write_sample};
@@ -53,7 +52,7 @@ pub fn run() -> anyhow::Result<Outcome> {
     eprintln!(
         "rigidflow: no command given; processing the built-in sample (samples/tum_fr1_160x120.mcap) — see --help for the commands"
     );
-    let cli = Cli::try_parse_from([
+    let cli = Cli::parse_args([
         "rigidflow",
         "process",
         &input.to_string_lossy(),

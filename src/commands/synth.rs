@@ -111,8 +111,8 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
         anyhow::bail!("give -o OUT.mcap (or --training-set DIR)");
     };
     let sequence = SynthSequence::new(&cfg).context("building the scene")?;
-    let mut recorder = crate::viz::Recorder::from_args(&args.viz, "rigidflow")?;
-    let mut writer = LogWriter::create(out, args.compression)?;
+    let mut recorder = crate::viz::Recorder::open(&args.viz.options(), "rigidflow")?;
+    let mut writer = LogWriter::create(out, args.compression.into())?;
     let bar = super::progress_bar(cfg.frames as u64, "rendering");
     let mut non_rigid = Vec::with_capacity(cfg.frames);
     let mut preview_done = false;
@@ -123,7 +123,7 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
                 &mut writer,
                 &step.frame,
                 step.pair.as_ref(),
-                args.depth_encoding,
+                args.depth_encoding.into(),
             )?;
             if let Some(rec) = recorder.as_mut() {
                 let f = &step.frame;
@@ -179,15 +179,16 @@ pub fn run(args: &SynthArgs) -> anyhow::Result<Outcome> {
 fn training_set(cfg: &SynthConfig, dir: &Path, args: &SynthArgs) -> anyhow::Result<Outcome> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let bar = super::progress_bar(args.count as u64, "training pairs");
-    let compression = args.compression;
+    let compression = args.compression.into();
     let results: Vec<anyhow::Result<()>> = (0..args.count)
         .into_par_iter()
         .map(|i| {
             let pair = crate::synth::training_pair(cfg, i)?;
             let path = dir.join(format!("pair_{i:06}.mcap"));
             let mut w = LogWriter::create(&path, compression)?;
-            write_step(&mut w, &pair.frame0, Some(&pair.gt), args.depth_encoding)?;
-            write_step(&mut w, &pair.frame1, None, args.depth_encoding)?;
+            let depth_encoding = args.depth_encoding.into();
+            write_step(&mut w, &pair.frame0, Some(&pair.gt), depth_encoding)?;
+            write_step(&mut w, &pair.frame1, None, depth_encoding)?;
             w.finish()?;
             bar.inc(1);
             Ok(())

@@ -210,21 +210,23 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
+    use crate::cli::{Cli, Command};
 
-    /// `TrainArgs` as a parser of its own.
-    #[derive(Debug, Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: TrainArgs,
+    /// `TrainArgs` of `rigidflow ARGV…` (ARGV starts with `train`).
+    fn parse(argv: Vec<&str>) -> TrainArgs {
+        let argv = [vec!["rigidflow"], argv].concat();
+        match Cli::parse_args(argv).unwrap().command {
+            Some(Command::Train(a)) => a,
+            other => panic!("parsed as {other:?}"),
+        }
     }
 
     #[test]
     fn the_default_command_is_the_shipped_recipe() {
         // Proves that `rigidflow train` with no options trains models/rtn.safetensors's
         // configuration, so the model card's regeneration command is just that.
-        let cli = Cli::try_parse_from(["train"]).unwrap();
-        assert_eq!(fresh_config(&cli.args), TrainConfig::shipped());
+        let args = parse(vec!["train"]);
+        assert_eq!(fresh_config(&args), TrainConfig::shipped());
     }
 
     fn args(out: &Path, extra: &[&str]) -> TrainArgs {
@@ -246,7 +248,7 @@ mod tests {
             "2",
         ];
         argv.extend_from_slice(extra);
-        Cli::try_parse_from(argv).unwrap().args
+        parse(argv)
     }
 
     #[test]
@@ -344,6 +346,6 @@ mod tests {
         let e = format!("{:#}", run(&a).unwrap_err());
         assert!(e.contains("--features cuda"), "{e}");
         assert!(!dir.exists());
-        assert!(Cli::try_parse_from(["train", "--device", "tpu"]).is_err());
+        assert!(Cli::parse_args(["rigidflow", "train", "--device", "tpu"]).is_err());
     }
 }

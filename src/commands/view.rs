@@ -6,40 +6,22 @@
 //! cloud and the scene-flow arrows appear; without it the images, trajectory and stats.
 //! Without a sink flag it writes OUT.rrd beside OUT.mcap.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 
 use super::Outcome;
-use crate::cli::StreamArgs;
+use crate::cli::ViewArgs;
 use crate::frame::RgbdFrame;
 use crate::log::discovery::scan_input;
 use crate::log::rgbd::RgbdReader;
 use crate::log::{LogError, LogReader};
 use crate::outputs::read::{stats_count, OutputPairs};
-use crate::viz::{PairView, Recorder, VizArgs};
-
-/// `rigidflow view`.
-#[derive(Debug, clap::Args)]
-pub struct ViewArgs {
-    /// A rigidflow output log (written by `process`).
-    #[arg(value_name = "OUT.mcap")]
-    pub output: PathBuf,
-    /// The input log OUT.mcap was made from: adds colour, depth, the camera frustum, the
-    /// point cloud and the scene-flow arrows.
-    #[arg(long, value_name = "IN.mcap")]
-    pub input: Option<PathBuf>,
-    /// Stream selection in the input log (as `process` was given).
-    #[command(flatten)]
-    pub stream: StreamArgs,
-    /// Where the recording goes (default: OUT.rrd beside OUT.mcap) and how it is logged.
-    #[command(flatten)]
-    pub viz: VizArgs,
-}
+use crate::viz::{PairView, Recorder};
 
 /// Runs `view`.
 pub fn run(args: &ViewArgs) -> anyhow::Result<Outcome> {
-    let mut viz = args.viz.clone();
+    let mut viz = args.viz.options();
     if !viz.wants_recording() {
         viz.rrd = Some(args.output.with_extension("rrd"));
     }
@@ -81,8 +63,7 @@ pub fn run(args: &ViewArgs) -> anyhow::Result<Outcome> {
         None => None,
     };
 
-    let mut recorder =
-        Recorder::from_args(&viz, "rigidflow")?.context("no Rerun output was chosen")?;
+    let mut recorder = Recorder::open(&viz, "rigidflow")?.context("no Rerun output was chosen")?;
     let bar = super::progress_bar(pairs_total, "pairs");
     let mut logged = 0u64;
     let result = (|| -> anyhow::Result<()> {

@@ -152,14 +152,12 @@ impl ImportPlan {
 }
 
 /// How depth is written to the log.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum DepthEncoding {
     /// `16UC1` millimetres (RealSense's encoding; rounds to 1 mm, up to 65.5 m).
     #[default]
-    #[value(name = "16UC1")]
     U16Mm,
     /// `32FC1` metres (exact).
-    #[value(name = "32FC1")]
     F32M,
 }
 

@@ -23,7 +23,7 @@ use crate::camera::Intrinsics;
 use crate::frame::Plane;
 
 /// Chunk compression of an output log.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum OutputCompression {
     /// Uncompressed chunks (fastest to write and read).
     None,

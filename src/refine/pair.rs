@@ -20,7 +20,7 @@ use crate::refine::explained::{
 use crate::refine::{self, RansacConfig, RefineConfig, RefineInput};
 
 /// How the camera motion is estimated.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PoseMethod {
     /// Robust Gauss-Newton on the rigid, consistent correspondences (section 4.2).
     Refine,

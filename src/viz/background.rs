@@ -10,7 +10,7 @@
 use std::sync::mpsc::{sync_channel, SyncSender};
 use std::thread::JoinHandle;
 
-use super::{PairRecord, Recorder, VizArgs, VizError};
+use super::{PairRecord, Recorder, VizError, VizOptions};
 
 /// Pairs that may wait for the recording thread.
 pub const QUEUE: usize = 8;
@@ -46,7 +46,7 @@ fn lowest_priority() {
 impl BackgroundRecorder {
     /// Opens the recording that `args` ask for (none: `Ok(None)`) on its own thread and
     /// returns once it is open, or with the reason it could not be opened.
-    pub fn start(args: &VizArgs, app_id: &'static str) -> Result<Option<Self>, VizError> {
+    pub fn start(args: &VizOptions, app_id: &'static str) -> Result<Option<Self>, VizError> {
         if !args.wants_recording() {
             return Ok(None);
         }
@@ -57,7 +57,7 @@ impl BackgroundRecorder {
             .name("rigidflow-rrd".into())
             .spawn(move || {
                 lowest_priority();
-                let mut recorder = match Recorder::from_args(&args, app_id) {
+                let mut recorder = match Recorder::open(&args, app_id) {
                     Ok(Some(r)) => r,
                     Ok(None) => return Err(stopped()),
                     Err(e) => {

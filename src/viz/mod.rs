@@ -50,58 +50,40 @@ pub const DEFAULT_CONNECT_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
 /// the same version reads them.
 pub const RERUN_VERSION: &str = "0.36.3";
 
-/// Command-line flags of the Rerun output, shared by `process`, `live`, `synth`, `eval` and
-/// `view` (flattened into their argument structs). At most one sink.
-#[derive(clap::Args, Clone, Debug)]
-pub struct VizArgs {
-    /// Write a Rerun recording (.rrd). It is written as OUT.rrd.partial and renamed when
-    /// complete, so a file at OUT.rrd is never half-written.
-    #[arg(long, value_name = "OUT.rrd", conflicts_with_all = ["connect", "spawn"])]
+/// Where a recording goes and how it is logged: at most one sink (the flags `--rrd`,
+/// `--connect`, `--spawn` of `process`, `live`, `synth`, `eval` and `view`, `cli::VizArgs`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VizOptions {
+    /// Write a Rerun recording (.rrd), as `PATH.partial` renamed when complete.
     pub rrd: Option<PathBuf>,
-    /// Stream to a running Rerun viewer over gRPC (default: rerun+http://127.0.0.1:9876/proxy,
-    /// a viewer started with `rerun` on this machine). Give another with --connect=URL.
-    #[arg(
-        long,
-        value_name = "URL",
-        num_args = 0..=1,
-        require_equals = true,
-        default_missing_value = DEFAULT_CONNECT_URL,
-        conflicts_with = "spawn"
-    )]
+    /// Stream to a running Rerun viewer at this gRPC URL.
     pub connect: Option<String>,
-    /// Start a Rerun viewer (the `rerun` executable on PATH, version 0.36.3) and stream to it.
-    #[arg(long)]
+    /// Start a Rerun viewer and stream to it.
     pub spawn: bool,
-    /// Log images at 1/N of their size (each side), to make recordings smaller.
-    #[arg(long, value_name = "N", default_value_t = 1,
-          value_parser = clap::value_parser!(u32).range(1..=64))]
-    pub viz_scale: u32,
-    /// Log the colour image and the flow pictures as JPEG of this quality (1-100) instead of
-    /// raw RGB (depth and rigidity stay lossless).
-    #[arg(long, value_name = "QUALITY", value_parser = clap::value_parser!(u8).range(1..=100))]
-    pub viz_jpeg: Option<u8>,
-    /// Back-project every N-th pixel (each side) into `world/points`; `world/scene_flow`
-    /// uses every 2N-th.
-    #[arg(long, value_name = "N", default_value_t = 4,
-          value_parser = clap::value_parser!(u32).range(1..=64))]
-    pub viz_points_stride: u32,
+    /// Log images at 1/N of their size (each side).
+    pub scale: u32,
+    /// Log the colour image and the flow pictures as JPEG of this quality (1-100).
+    pub jpeg_quality: Option<u8>,
+    /// Back-project every N-th pixel (each side) into `world/points`.
+    pub points_stride: u32,
 }
 
-impl Default for VizArgs {
+impl Default for VizOptions {
+    /// No recording; full-size images, raw RGB, every fourth pixel in the cloud.
     fn default() -> Self {
         Self {
             rrd: None,
             connect: None,
             spawn: false,
-            viz_scale: 1,
-            viz_jpeg: None,
-            viz_points_stride: 4,
+            scale: 1,
+            jpeg_quality: None,
+            points_stride: 4,
         }
     }
 }
 
-impl VizArgs {
-    /// True when one of --rrd, --connect, --spawn was given.
+impl VizOptions {
+    /// True when a sink is chosen.
     pub fn wants_recording(&self) -> bool {
         self.rrd.is_some() || self.connect.is_some() || self.spawn
     }
@@ -152,30 +134,5 @@ mod tests {
     fn the_default_connect_url_is_the_sdks() {
         // `--connect` without a value must reach a viewer started with plain `rerun`.
         assert_eq!(DEFAULT_CONNECT_URL, rerun::DEFAULT_CONNECT_URL);
-    }
-
-    #[test]
-    fn the_flags_parse_as_documented() {
-        // --connect alone takes the default URL, --connect=URL another; sinks exclude
-        // each other; scale and JPEG quality are range-checked.
-        use clap::Parser;
-        #[derive(Parser)]
-        struct Cli {
-            #[command(flatten)]
-            viz: VizArgs,
-        }
-        let v = Cli::try_parse_from(["x", "--connect"]).unwrap().viz;
-        assert_eq!(v.connect.as_deref(), Some(DEFAULT_CONNECT_URL));
-        assert!(v.wants_recording());
-        let v = Cli::try_parse_from(["x", "--connect=rerun+http://h:1/proxy"])
-            .unwrap()
-            .viz;
-        assert_eq!(v.connect.as_deref(), Some("rerun+http://h:1/proxy"));
-        assert!(Cli::try_parse_from(["x", "--rrd", "a.rrd", "--spawn"]).is_err());
-        assert!(Cli::try_parse_from(["x", "--viz-scale", "0"]).is_err());
-        assert!(Cli::try_parse_from(["x", "--viz-jpeg", "101"]).is_err());
-        let v = Cli::try_parse_from(["x"]).unwrap().viz;
-        assert!(!v.wants_recording());
-        assert_eq!((v.viz_scale, v.viz_points_stride), (1, 4));
     }
 }

@@ -13,7 +13,7 @@ use super::blueprint::send_default_blueprint;
 use super::cloud::{back_project, scene_flow_arrows};
 use super::images::{self, RIGIDITY_CLASSES};
 use super::trajectory::{relative_to_first, CameraTrajectory};
-use super::{paths, VizArgs, VizError};
+use super::{paths, VizError, VizOptions};
 use crate::camera::{Intrinsics, Se3};
 use crate::frame::{ColorImage, FlowField, Mask, Plane, RgbdFrame};
 use crate::refine::pair::{rigid_ratio, PairResult};
@@ -174,7 +174,7 @@ pub fn partial_path(path: &Path) -> PathBuf {
 impl Recorder {
     /// The recording the flags ask for, or `None` when none of --rrd, --connect, --spawn
     /// was given. Sends the annotation context, the world's axes and the blueprint.
-    pub fn from_args(args: &VizArgs, app_id: &'static str) -> Result<Option<Recorder>, VizError> {
+    pub fn open(args: &VizOptions, app_id: &'static str) -> Result<Option<Recorder>, VizError> {
         let batching = rerun::log::ChunkBatcherConfig {
             flush_num_bytes: BATCH_FLUSH_BYTES,
             ..rerun::log::ChunkBatcherConfig::DEFAULT
@@ -232,9 +232,9 @@ impl Recorder {
         let recorder = Recorder {
             rec,
             sink,
-            scale: args.viz_scale.max(1) as usize,
-            jpeg_quality: args.viz_jpeg,
-            points_stride: args.viz_points_stride.max(1) as usize,
+            scale: args.scale.max(1) as usize,
+            jpeg_quality: args.jpeg_quality,
+            points_stride: args.points_stride.max(1) as usize,
             trajectory: CameraTrajectory::new(),
             trajectory_positions: Vec::new(),
             first_world_from_camera: None,
