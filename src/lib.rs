@@ -2,6 +2,11 @@
 //! and 3D scene flow from RGB-D logs, after Lv et al., "Learning Rigidity in Dynamic
 //! Scenes with a Moving Camera for 3D Motion Field Estimation" (ECCV 2018).
 
+#![cfg_attr(
+    not(test),
+    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
+)]
+
 pub mod allocator;
 pub mod app;
 pub mod camera;

@@ -1,6 +1,11 @@
 //! The `rigidflow` command line: parses arguments (src/cli.rs), runs one command, and
 //! maps the result to an exit code (0 ok, 1 error, 2 bad arguments, 3 data loss).
 
+#![cfg_attr(
+    not(test),
+    deny(clippy::unwrap_used, clippy::expect_used, clippy::panic)
+)]
+
 use std::process::ExitCode;
 
 use rigidflow::cli::{Cli, Command};
