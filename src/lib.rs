@@ -15,6 +15,7 @@ pub mod commands;
 pub mod eval;
 pub mod flow;
 pub mod frame;
+#[cfg(feature = "fuzzing")]
 pub mod fuzzing;
 pub mod import;
 pub mod log;
