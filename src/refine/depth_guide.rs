@@ -6,7 +6,7 @@
 //! The RTN decodes its mask at its own input size (128 × 96 for the shipped model) and has
 //! no skip connections (section 4.1), so its boundaries lag the objects by a few network
 //! pixels. At 320 × 240 these halos hold most of the static pixels it calls moving
-//! (docs/model-experiments.md). Rigidity changes where an object ends, and in an RGB-D
+//! (models/EXPERIMENTS.md). Rigidity changes where an object ends, and in an RGB-D
 //! frame an object mostly ends at a depth discontinuity. The filter makes the mask, window
 //! by window, an affine function of inverse depth, so a mask edge moves to the depth edge
 //! that explains it and a blurred blob fills the depth segment it mostly covers.
@@ -46,7 +46,7 @@ pub struct DepthGuideConfig {
 }
 
 impl Default for DepthGuideConfig {
-    /// The measured settings (docs/model-experiments.md, "Depth-guided output mask").
+    /// The measured settings (models/EXPERIMENTS.md, "Depth-guided output mask").
     fn default() -> Self {
         Self {
             radius_fraction: 0.15,

@@ -73,7 +73,7 @@ pub struct PoseConfig {
 /// rounded up). The RTN's class-balanced loss weights up the moving class (the rarer one
 /// in its training batches), so the network calls a pixel moving before moving is the
 /// likelier class. That caution suits the pose stage, which wants no mover among its
-/// points; the output mask scores better a little lower (docs/model-experiments.md,
+/// points; the output mask scores better a little lower (models/EXPERIMENTS.md,
 /// "The output threshold": mean IoU 0.691 → 0.710 on `high` seeds 201-216, where 0.3
 /// and 0.35 tied).
 pub const DEFAULT_OUTPUT_RIGID_FROM: u8 = 90;
@@ -321,7 +321,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         // The check starts from the network's mask snapped to the depth edges, at block
         // precision (the check decides each pixel again): the first refinement kept the
         // network's cautious mask (no mover among its points), the check's geometry then
-        // decides the pixels the two disagree on (docs/model-experiments.md, "The depth
+        // decides the pixels the two disagree on (models/EXPERIMENTS.md, "The depth
         // guide in the check").
         let guided0 = match depth_guide.as_mut() {
             Some(guide) => Some(snap_coarse(guide, mask0)?),

@@ -83,7 +83,7 @@ impl RtnModel {
     /// returns frame t's mask from it as [`RtnOutput::output_rigidity0`] (`None`: no
     /// extra pass). The network is fully convolutional, so it runs at any size; at a
     /// larger one than it was trained at its masks follow object boundaries more closely
-    /// (docs/model-experiments.md), its pose less well, which is why the pose keeps the
+    /// (models/EXPERIMENTS.md), its pose less well, which is why the pose keeps the
     /// trained size.
     pub fn with_output_size(mut self, size: Option<(usize, usize)>) -> Result<Self, RtnError> {
         if let Some((w, h)) = size {

@@ -15,7 +15,7 @@ pub struct TrainConfig {
     pub steps: usize,
     /// Pairs per step.
     pub batch: usize,
-    /// Peak Adam learning rate (the paper: 2e-4 on 3 GPUs; see docs/model-experiments.md).
+    /// Peak Adam learning rate (the paper: 2e-4 on 3 GPUs; see models/EXPERIMENTS.md).
     pub lr: f64,
     /// Seed of the data, the initialisation and the batch order.
     pub seed: u64,
