@@ -52,9 +52,10 @@ fn static_real_scenes_come_out_static() {
 }
 
 /// TUM fr1/rpy (59 pairs of a static office, handheld at 2-3° a frame, motion capture):
-/// the default output is at least 98 % rigid on average and 90 % on its worst pair
-/// (0.47 and 0.08 before), and its camera motion is within 5 % of refine-only's RPE(t)
-/// and RPE(r) a pair (it was 3× worse: the network's mask dragged the pose).
+/// the default output is at least 98 % rigid on average and 95 % on its worst pair
+/// (0.47 and 0.08 before), and its camera motion is no worse than refine-only's: RPE(t)
+/// and RPE(r) a pair within 1 % (it was 3× worse: the network's mask dragged the pose;
+/// then 3 % worse, from the five pairs whose mask the all-pixel motion now outweighs).
 #[test]
 fn a_handheld_static_office_is_static_and_the_pose_is_not_dragged() {
     let dir = tempfile::tempdir().unwrap();
@@ -80,10 +81,10 @@ fn a_handheld_static_office_is_static_and_the_pose_is_not_dragged() {
         num(n, "rpe_r_deg"),
     );
     assert!(num(d, "rigid_fraction") >= 0.98, "{d}");
-    assert!(num(d, "rigid_fraction_min") >= 0.90, "{d}");
-    assert!(num(d, "rpe_t_m") <= 1.05 * num(n, "rpe_t_m"), "{d} vs {n}");
+    assert!(num(d, "rigid_fraction_min") >= 0.95, "{d}");
+    assert!(num(d, "rpe_t_m") <= 1.01 * num(n, "rpe_t_m"), "{d} vs {n}");
     assert!(
-        num(d, "rpe_r_deg") <= 1.05 * num(n, "rpe_r_deg"),
+        num(d, "rpe_r_deg") <= 1.01 * num(n, "rpe_r_deg"),
         "{d} vs {n}"
     );
     // The independent reader sees the same masks as eval.

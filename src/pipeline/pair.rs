@@ -6,7 +6,9 @@
 //! With the RTN and its check, the geometry has the last word on real sensors
 //! (`refine::explained`): a solve on every pixel that explains the image and the
 //! network's moving pixels within the flow's own error refutes the network's mask for the
-//! pose, and the output mask's moving regions that the final motion explains are static.
+//! pose (or, where the mask's own motion contradicts its moving claims, outweighs it: the
+//! pose from every pixel, the mask checked for the output only), and the output mask's
+//! moving regions that the final motion explains are static.
 
 use crate::camera::Se3;
 use crate::flow::consistency::occlusion_mask;
@@ -252,6 +254,10 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // from that motion as where the mask is dropped: no check, no second refinement,
     // the alignment on every pixel.
     let mut mask_refuted = false;
+    // The all-pixel motion carries the pose, the network's mask only the output (see
+    // `MotionComparison::outweighs_mask`): the check runs on that motion, with no second
+    // refinement, and the alignment takes every pixel.
+    let mut mask_outweighed = false;
     if let (Ok(first), Some(unc), Some(mask0), Some(verify), None) = (
         &result,
         &uncertainty,
@@ -277,6 +283,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             if comparison.refutes_mask(&verify.refutation) {
                 result = Ok(alt);
                 mask_refuted = true;
+            } else if comparison.outweighs_mask(&verify.refutation, &verify.regions) {
+                result = Ok(alt);
+                mask_outweighed = true;
             }
         }
     }
@@ -306,7 +315,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             .is_some_and(|share| verify.regions.refutes(share)),
         _ => false,
     };
-    // The checked mask the second refinement used (the RTN path with the check on).
+    // The checked mask the second refinement used (the RTN path with the check on), or,
+    // where the all-pixel motion outweighs the mask, the mask checked against it.
     let mut checked: Option<Mask> = None;
     if let (Ok(first), Some(mask0), Some(verify), PoseMethod::Refine, None, false) = (
         &result,
@@ -343,31 +353,36 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             // Occluded pixels are outside the refinements and the alignment anyway.
             None,
         );
-        let mut second = refine_input;
-        second.rigidity0 = Some(&mask);
-        // The checked mask already says which flow targets move with the camera; frame
-        // t+1's unchecked mask would veto the pixels the check gave back.
-        second.rigidity1 = None;
-        // Same flows, same forward-backward occlusion.
-        second.occlusion = Some(&first.occlusion);
-        // A second solve that fails keeps the first (its error is not the pair's).
-        // So does one that explains clearly less of the image than the first.
-        if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0) {
-            let holds = uncertainty.as_ref().is_none_or(|u| {
-                u.compare_motions(
-                    &f0.intrinsics,
-                    &f0.depth_m,
-                    inputs.forward_flow,
-                    &first.cam1_from_cam0,
-                    &r.cam1_from_cam0,
-                    &mask,
-                    4,
-                )
-                .second_holds(verify.refutation.margin)
-            });
-            if holds {
-                result = Ok(r);
-                checked = Some(mask);
+        if mask_outweighed {
+            checked = Some(mask);
+        } else {
+            let mut second = refine_input;
+            second.rigidity0 = Some(&mask);
+            // The checked mask already says which flow targets move with the camera; frame
+            // t+1's unchecked mask would veto the pixels the check gave back.
+            second.rigidity1 = None;
+            // Same flows, same forward-backward occlusion.
+            second.occlusion = Some(&first.occlusion);
+            // A second solve that fails keeps the first (its error is not the pair's).
+            // So does one that explains clearly less of the image than the first.
+            if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0)
+            {
+                let holds = uncertainty.as_ref().is_none_or(|u| {
+                    u.compare_motions(
+                        &f0.intrinsics,
+                        &f0.depth_m,
+                        inputs.forward_flow,
+                        &first.cam1_from_cam0,
+                        &r.cam1_from_cam0,
+                        &mask,
+                        4,
+                    )
+                    .second_holds(verify.refutation.margin)
+                });
+                if holds {
+                    result = Ok(r);
+                    checked = Some(mask);
+                }
             }
         }
     }
@@ -396,6 +411,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     let mut aligned = false;
     if let (Some(direct), Ok(r)) = (&cfg.direct, &result) {
         let support = match (&checked, rigidity_dropped) {
+            _ if mask_outweighed => None,
             (Some(mask), _) => Some(mask),
             (None, None) if !mask_refuted => inputs.rigidity0,
             (None, _) => None,

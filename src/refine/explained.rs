@@ -480,6 +480,10 @@ pub struct RefutationRule {
     /// ...or more of the usable pixels by at least this share, whatever it does with
     /// the movers (the masked motion is lost).
     pub overwhelming_margin: f64,
+    /// The all-pixel motion outweighs a mask it does not refute (see
+    /// [`MotionComparison::outweighs_mask`]) where the mask's own motion explains at
+    /// least this share of what the network calls moving.
+    pub own_explained_moving_from: f64,
 }
 
 impl Default for RefutationRule {
@@ -488,6 +492,7 @@ impl Default for RefutationRule {
             margin: 0.05,
             explained_moving_from: 0.85,
             overwhelming_margin: 0.3,
+            own_explained_moving_from: 0.5,
         }
     }
 }
@@ -526,12 +531,35 @@ impl MotionComparison {
             || (b >= a && explains_the_movers(a, a_support) && explains_the_movers(b, b_support))
     }
 
+    /// Whether the all-pixel motion (second) should carry the pose though it does not
+    /// refute the network's mask: it explains more of the image, and what the network
+    /// calls moving by the output's region rule, while the mask's own motion (first)
+    /// already explains the majority of those claims. The network's claims then
+    /// contradict its own motion, and the pixels the mask leaves out are support the
+    /// pose loses (a handheld static office, TUM fr1/rpy: RPE(t) 3 % above refine-only
+    /// without it). Where the mask's motion leaves most claims unexplained (movers the
+    /// all-pixel motion is dragged towards), it does not. The mask itself is still
+    /// checked for the output.
+    pub fn outweighs_mask(&self, rule: &RefutationRule, regions: &RegionThresholds) -> bool {
+        self.second[0] > self.first[0]
+            && self
+                .first_explained_moving_share()
+                .is_some_and(|share| share >= rule.own_explained_moving_from)
+            && self
+                .second_explained_moving_share()
+                .is_some_and(|share| regions.refutes(share))
+    }
+
+    /// The share of the usable pixels the network calls moving (off the support) that
+    /// the first motion explains; `None` without such a pixel.
+    pub fn first_explained_moving_share(&self) -> Option<f64> {
+        explained_moving_share(self.first)
+    }
+
     /// The share of the usable pixels the network calls moving (off the support) that
     /// the second motion explains; `None` without such a pixel.
     pub fn second_explained_moving_share(&self) -> Option<f64> {
-        let [b, usable, b_support, usable_support] = self.second.map(|v| v as f64);
-        let moving = usable - usable_support;
-        (moving > 0.0).then(|| (b - b_support) / moving)
+        explained_moving_share(self.second)
     }
 
     /// Whether the second motion explains the image about as well as the first (fewer
@@ -544,9 +572,47 @@ impl MotionComparison {
     }
 }
 
+/// Of a motion's `[explained, usable, explained on the support, usable on the
+/// support]`, the share of the usable pixels off the support that it explains.
+fn explained_moving_share(counts: [usize; 4]) -> Option<f64> {
+    let [e, usable, e_support, usable_support] = counts.map(|v| v as f64);
+    let moving = usable - usable_support;
+    (moving > 0.0).then(|| (e - e_support) / moving)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_mask_its_own_motion_contradicts_is_outweighed() {
+        // Proves the three conditions of `outweighs_mask` on counts shaped like TUM
+        // fr1/rpy pair 51 (the network calls 59 % of a static office moving): the
+        // all-pixel motion explains more of the image and 82 % of the claims, the
+        // mask's own motion 74 % of them → outweighed. The same with the mask's motion
+        // explaining 28 % of the claims (true movers, as on synth `mid` seed 401) is
+        // not; nor is one where the all-pixel motion explains less of the image.
+        let (rule, regions) = (RefutationRule::default(), RegionThresholds::default());
+        let cmp = |first, second| MotionComparison {
+            first,
+            second,
+            floor_px: 0.5,
+        };
+        let rpy = cmp(
+            [10_125, 12_248, 4_767, 4_968],
+            [10_627, 12_248, 4_655, 4_968],
+        );
+        assert!(rpy.outweighs_mask(&rule, &regions));
+        assert!(!rpy.refutes_mask(&rule));
+        let movers = cmp([3_157, 4_508, 2_704, 2_886], [3_900, 4_508, 2_738, 2_886]);
+        assert!((movers.first_explained_moving_share().unwrap() - 0.279).abs() < 1e-3);
+        assert!(!movers.outweighs_mask(&rule, &regions));
+        let worse = cmp(
+            [12_851, 13_092, 12_811, 13_052],
+            [12_764, 13_092, 12_724, 13_052],
+        );
+        assert!(!worse.outweighs_mask(&rule, &regions));
+    }
 
     #[test]
     fn a_moving_claim_is_refuted_by_the_region_bar() {
