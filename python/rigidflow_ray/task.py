@@ -159,7 +159,12 @@ def _node_id() -> Optional[str]:
 
 
 def _error_line(stderr: str) -> str:
+    """The line of rigidflow's stderr that says what went wrong: its last ``rigidflow:``
+    or ``error:`` line (argument errors end with usage hints), else the last line."""
     lines = [line.strip() for line in stderr.splitlines() if line.strip()]
+    for line in reversed(lines):
+        if line.startswith(("rigidflow: error", "rigidflow: data loss", "error:")):
+            return line
     return lines[-1] if lines else ""
 
 
