@@ -47,11 +47,14 @@ def exit_code(rows: List[Dict[str, Any]]) -> int:
     return 0
 
 
-def totals(rows: List[Dict[str, Any]], wall_s: float, process_s: float) -> Dict[str, Any]:
+def totals(
+    rows: List[Dict[str, Any]], wall_s: float, process_s: float, connect_s: float = 0.0
+) -> Dict[str, Any]:
     """Counts per status, pairs processed (ok and partial) and skipped, and rates.
 
-    ``wall_s`` is the whole run (connecting, checking, processing); the rates use
-    ``process_s``, the time from the first task's submission to the last result."""
+    ``wall_s`` is the whole run (connecting, checking, processing); ``connect_s`` the part
+    spent starting or joining Ray (``ray.init``, and the probe task on a cluster); the
+    rates use ``process_s``, the time from the first task's submission to the last result."""
     count = {s: 0 for s in ("ok", "skipped", "partial", "failed", "cancelled")}
     for r in rows:
         count[r["status"]] = count.get(r["status"], 0) + 1
@@ -66,6 +69,7 @@ def totals(rows: List[Dict[str, Any]], wall_s: float, process_s: float) -> Dict[
         "pairs_skipped": skipped_pairs,
         "retried": sum(1 for r in rows if (r.get("attempts") or 0) > 1),
         "wall_s": round(wall_s, 3),
+        "connect_s": round(connect_s, 3),
         "process_s": round(process_s, 3),
         "logs_per_s": rate(len(processed)),
         "pairs_per_s": rate(pairs),

@@ -148,6 +148,7 @@ def run(opts: Options) -> int:
     progress = Progress(len(jobs))
     local_ray = not (opts.address or os.environ.get("RAY_ADDRESS"))
     connected = False
+    connect_s = 0.0
     try:
         if local_ray:
             # The tasks will run here: the binary is this machine's, and a rerun that
@@ -157,9 +158,11 @@ def run(opts: Options) -> int:
             except task.BinaryMissing as e:
                 raise UserError(str(e)) from e
         else:
+            t = time.monotonic()
             connect(opts)
             connected = True
             ident = _probe(opts)
+            connect_s += time.monotonic() - t
         cleaned = storage.clean_stale_temps_under(opts.out)
         if cleaned:
             progress.say(f"removed {cleaned} temporary file(s) left by killed tasks")
@@ -185,8 +188,10 @@ def run(opts: Options) -> int:
         todo = [j for j in jobs if j.index not in rows]
         progress = Progress(len(jobs), already=len(rows))
         if todo and not connected:
+            t = time.monotonic()
             connect(opts)
             connected = True
+            connect_s += time.monotonic() - t
         cpus = (
             sum(n.get("Resources", {}).get("CPU", 0) for n in ray.nodes() if n.get("Alive"))
             if connected
@@ -209,7 +214,7 @@ def run(opts: Options) -> int:
     ordered = [rows[j.index] for j in jobs]
     for job in jobs:
         rows[job.index]["rel"] = job.rel
-    summary = report.totals(ordered, time.monotonic() - t0, process_s)
+    summary = report.totals(ordered, time.monotonic() - t0, process_s, connect_s)
     meta = {
         "tool": f"rigidflow-ray {__version__}",
         "started": started_at,
@@ -225,7 +230,8 @@ def run(opts: Options) -> int:
         f"done: {summary['ok']} ok, {summary['skipped']} skipped, {summary['partial']} partial, "
         f"{summary['failed']} failed, {summary['cancelled']} cancelled; {summary['pairs']} pairs in "
         f"{summary['process_s']:.1f} s ({summary['pairs_per_s'] or 0:.1f} pairs/s), "
-        f"{summary['retried']} retried; wall {summary['wall_s']:.1f} s; report {json_url}, {csv_url}"
+        f"{summary['retried']} retried; wall {summary['wall_s']:.1f} s "
+        f"(Ray start/connect {summary['connect_s']:.1f} s); report {json_url}, {csv_url}"
     )
     return summary["exit_code"]
 
