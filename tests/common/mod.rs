@@ -323,3 +323,22 @@ pub fn rerun_python() -> &'static Path {
 pub fn read_rrd(rrd: &Path) -> serde_json::Value {
     script_json(rerun_python(), "read_rrd.py", &[rrd.as_os_str()])
 }
+
+/// The venv python with Ray, s3fs, moto and the rigidflow-ray package of python/
+/// (target/ray-venv, created on first use by scripts/ray-pyenv.sh; PyPI the first time).
+pub fn ray_python() -> &'static Path {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/ray-pyenv.sh");
+        let out = Command::new("bash")
+            .arg(&script)
+            .output()
+            .expect("run scripts/ray-pyenv.sh");
+        assert!(
+            out.status.success(),
+            "scripts/ray-pyenv.sh failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    })
+}
