@@ -54,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--address",
         metavar="ADDR",
-        help="Ray cluster: HOST:PORT (the GCS), ray://HEAD:10001 (Ray Client) or auto; default $RAY_ADDRESS, else a Ray started on this machine",
+        help="Ray cluster: HOST:PORT (the GCS), ray://HEAD:10001 (Ray Client), or auto (the one `ray start` runs here); "
+        "default $RAY_ADDRESS, else a Ray of the run's own on this machine, stopped at the end",
     )
     r.add_argument(
         "--cpus-per-log",

@@ -2,7 +2,8 @@
 
 A row: ``input``, ``output``, ``status`` (``ok``, ``skipped``, ``partial``, ``failed``,
 ``cancelled``), ``exit_code`` (rigidflow's; 0 for a skip), ``pairs``, ``seconds`` (the
-task's time on its node, last attempt), ``attempts`` (Ray attempts that started; more
+task's time on its node, last attempt), ``rigidflow_s`` (the part of it that
+``rigidflow process`` ran), ``attempts`` (Ray attempts that started; more
 than 1 after a node or worker died), ``node``/``host`` (where the last attempt ran),
 ``finished_s`` (seconds from the start of the run to the driver seeing the result),
 ``error`` (stderr's last line for exit 1/3, or what went wrong).
@@ -27,6 +28,7 @@ COLUMNS = [
     "exit_code",
     "pairs",
     "seconds",
+    "rigidflow_s",
     "attempts",
     "node",
     "host",

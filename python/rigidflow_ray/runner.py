@@ -80,9 +80,17 @@ def _reachable(address: str) -> None:
         raise UserError(f"cannot reach the Ray cluster at {address}: {e}") from e
 
 
+def _address(opts: Options) -> Optional[str]:
+    """The cluster to join: ``--address``, else ``$RAY_ADDRESS``; ``None`` for a Ray of
+    the run's own on this machine (also for ``local``)."""
+    address = opts.address or os.environ.get("RAY_ADDRESS") or None
+    return None if address == "local" else address
+
+
 def connect(opts: Options) -> None:
-    """``ray.init`` for ``opts.address`` (``None``: a Ray on this machine), with the
-    runtime environment the tasks need (``--env``, ``--runtime-env``)."""
+    """``ray.init`` for ``opts.address`` (``None``: a Ray of the run's own on this
+    machine, started here and stopped at the end), with the runtime environment the
+    tasks need (``--env``, ``--runtime-env``)."""
     import ray
 
     runtime_env = dict(opts.runtime_env)
@@ -93,15 +101,17 @@ def connect(opts: Options) -> None:
         logging_level=logging.WARNING,
         log_to_driver=False,
     )
-    address = opts.address or os.environ.get("RAY_ADDRESS")
+    address = _address(opts)
     if address and address != "auto":
         _reachable(address)
     if not address:
+        # "local": a new Ray, never one that `ray start` left running here.
+        address = "local"
         kwargs["include_dashboard"] = False
     try:
         ray.init(address=address, **kwargs)
     except Exception as e:  # noqa: BLE001 - Ray raises many kinds; all mean "not connected"
-        where = address or "a local Ray"
+        where = "a local Ray" if address == "local" else address
         raise UserError(f"cannot connect to {where}: {type(e).__name__}: {e}") from e
 
 
@@ -136,8 +146,17 @@ def _fast_checks(jobs: List[discover.Job], opts: Options, sha: str) -> Dict[int,
         return dict(zip((j.index for j in jobs), pool.map(one, jobs)))
 
 
+#: Ray's switch for a single-machine Ray: its nodes then use the loopback address.
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
 def run(opts: Options) -> int:
     """Does the whole run and returns the exit code (see :mod:`rigidflow_ray.report`)."""
+    local_ray = _address(opts) is None
+    if local_ray:
+        # A Ray started here serves this machine only: on 127.0.0.1, not on the
+        # machine's outside address (read when Ray is imported).
+        os.environ.setdefault(LOCAL_ONLY_ENV, "0")
     import ray
 
     t0 = time.monotonic()
@@ -146,7 +165,6 @@ def run(opts: Options) -> int:
     json_url = opts.report_json or storage.join(opts.out, REPORT_JSON)
     csv_url = opts.report_csv or storage.join(opts.out, REPORT_CSV)
     progress = Progress(len(jobs))
-    local_ray = not (opts.address or os.environ.get("RAY_ADDRESS"))
     connected = False
     connect_s = 0.0
     try:
@@ -204,9 +222,12 @@ def run(opts: Options) -> int:
         )
         process_s = 0.0
         if todo:
+            t = time.monotonic()
+            attempts = _attempt_log(progress)
+            connect_s += time.monotonic() - t
             t1 = time.monotonic()
             progress.start()
-            _process(todo, opts, rows, progress, t0)
+            _process(todo, opts, rows, progress, t0, attempts)
             process_s = time.monotonic() - t1
     finally:
         if connected:
@@ -236,14 +257,9 @@ def run(opts: Options) -> int:
     return summary["exit_code"]
 
 
-def _process(
-    todo: List[discover.Job],
-    opts: Options,
-    rows: Dict[int, Dict[str, Any]],
-    progress: Progress,
-    t0: float,
-) -> None:
-    """Submits one task per job and fills ``rows`` as results arrive."""
+def _attempt_log(progress: Progress) -> Any:
+    """Starts the :class:`AttemptLog` actor on the head and waits until it answers (its
+    start-up is then part of the run's, not of the first task's); ``None`` if it cannot."""
     import ray
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
@@ -254,7 +270,28 @@ def _process(
         if n.get("Alive") and "node:__internal_head__" in n.get("Resources", {})
     ]
     strategy: Any = NodeAffinitySchedulingStrategy(head[0], soft=True) if head else "DEFAULT"
-    attempts = ray.remote(AttemptLog).options(num_cpus=0, scheduling_strategy=strategy).remote()
+    attempts: Any = ray.remote(AttemptLog).options(num_cpus=0, scheduling_strategy=strategy).remote()
+    try:
+        # Started before the tasks, so that its start-up is not part of the first task's.
+        ray.get(attempts.snapshot.remote(), timeout=120)
+    except Exception as e:  # noqa: BLE001 - the attempts go uncounted, the run goes on
+        progress.say(f"could not start the attempt log: {type(e).__name__}: {e}")
+        attempts = None
+    return attempts
+
+
+def _process(
+    todo: List[discover.Job],
+    opts: Options,
+    rows: Dict[int, Dict[str, Any]],
+    progress: Progress,
+    t0: float,
+    attempts: Any,
+) -> None:
+    """Submits one task per job and fills ``rows`` as results arrive; ``attempts`` is the
+    :class:`AttemptLog` (or ``None``)."""
+    import ray
+
     fn = ray.remote(task.process_one)
     task_options = dict(
         num_cpus=opts.cpus_per_log,
@@ -311,7 +348,7 @@ def _process(
         progress.say("interrupted: cancelling the remaining tasks")
         _cancel(pending, refs, rows, t0)
     try:
-        seen = ray.get(attempts.snapshot.remote(), timeout=30)
+        seen = ray.get(attempts.snapshot.remote(), timeout=30) if attempts is not None else {}
     except Exception as e:  # noqa: BLE001 - attempts unknown
         progress.say(f"could not count the attempts: {type(e).__name__}: {e}")
         seen = {}

@@ -153,8 +153,11 @@ def _node_id() -> Optional[str]:
     try:
         import ray
 
+        # Not under Ray (a direct call): asking would start a Ray.
+        if not ray.is_initialized():
+            return None
         return ray.get_runtime_context().get_node_id()
-    except Exception:  # noqa: BLE001 - not under Ray (tests call the function directly)
+    except Exception:  # noqa: BLE001 - not under Ray
         return None
 
 
@@ -259,7 +262,9 @@ def _run(spec: Dict[str, Any], work: str, row: Dict[str, Any]) -> None:
         cmd += ["--threads", str(spec.get("threads") or 1)]
     if check_existing:
         cmd.append("--skip-existing")
+    t = time.monotonic()
     proc = _run_watched(cmd, work, spec.get("_parent"))
+    row["rigidflow_s"] = round(time.monotonic() - t, 3)
     rc = proc.returncode
     row["exit_code"] = rc
     m = PAIRS_RE.search(proc.stdout)
