@@ -1,5 +1,5 @@
 """A real Ray cluster on this machine for the tests: a head and one worker node, each
-started with ``ray start`` and one CPU, on free ports of a loopback address, in a private
+started with ``ray start`` and one CPU (``cpus``), on free ports of a loopback address, in a private
 temp dir. Token authentication is on, with a token made for the cluster.
 
 ``ray start`` leaves its processes running detached, and some of them rename themselves
@@ -144,7 +144,7 @@ def _is_ray(pid: int) -> bool:
 class Cluster:
     """The head and the worker node (see the module doc)."""
 
-    def __init__(self, root: Optional[str] = None) -> None:
+    def __init__(self, root: Optional[str] = None, cpus: int = 1) -> None:
         # Short: Ray's unix socket paths live under it (at most 107 bytes).
         self.temp = tempfile.mkdtemp(prefix="rfray-", dir=root or "/tmp")
         self.token = secrets.token_hex(32)
@@ -157,6 +157,7 @@ class Cluster:
         self.manager_port: Dict[str, int] = {}
         self.log = os.path.join(self.temp, "ray-start.log")
         self.bin = os.path.dirname(sys.executable)
+        self.cpus = cpus
 
     def env(self, node: Optional[str] = None) -> Dict[str, str]:
         """The environment for ``ray start``, the driver and ``ray`` commands."""
@@ -184,7 +185,7 @@ class Cluster:
             os.path.join(self.bin, "ray"),
             "start",
             "--num-cpus",
-            "1",
+            str(self.cpus),
             "--node-ip-address",
             NODE_IP,
             "--temp-dir",
@@ -216,8 +217,8 @@ class Cluster:
             with open(self.log, errors="replace") as f:
                 raise RuntimeError(f"ray start ({node}) failed:\n{f.read()[-4000:]}")
 
-    def start(self) -> "Cluster":
-        """Starts the head, then the worker node, and waits until both are alive."""
+    def start(self, worker: bool = True) -> "Cluster":
+        """Starts the head, then (``worker``) the worker node, and waits until they are alive."""
         become_subreaper()
         self._start(
             "head",
@@ -231,7 +232,10 @@ class Cluster:
                 str(free_port()),
             ],
         )
-        self.start_worker()
+        if worker:
+            self.start_worker()
+        else:
+            self.wait_nodes(1)
         return self
 
     def start_worker(self) -> None:

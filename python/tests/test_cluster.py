@@ -217,3 +217,32 @@ def test_killing_the_worker_raylet_reruns_its_task_on_the_head(cluster, cli, rig
 def teardown_module(module):
     if FIGURES:
         print("\nfigures:", FIGURES)
+
+
+def test_without_address_a_ray_of_its_own_runs_on_loopback(cluster, rigidflow, small_logs, tmp_path):
+    """The one-machine way: no --address, so the run starts a Ray of its own (on
+    127.0.0.1, in a private temp dir here) and stops it at the end."""
+    from conftest import run_cli
+
+    env = cluster.env()
+    env["RAY_TMPDIR"] = os.path.join(cluster.temp, "own")
+    out = str(tmp_path / "results")
+    logs = [os.path.join(small_logs, rel) for rel in ("a/s1.mcap", "b/s3.mcap")]
+    r = run_cli(["run", *logs, "--out", out, "--rigidflow", rigidflow], env)
+    assert r.code == 0, r.stderr
+    doc = report(out)
+    assert [row["status"] for row in doc["logs"]] == ["ok"] * 2, doc["logs"]
+    assert doc["meta"]["address"] is None and doc["totals"]["connect_s"] > 0
+    for log, row in zip(logs, doc["logs"]):
+        want = str(tmp_path / "direct" / os.path.basename(log))
+        assert direct(rigidflow, log, want) == 0
+        assert filecmp.cmp(want, row["output"], shallow=False), log
+    # Its Ray ended with the run: no process of it is left.
+    own = [p for p in cluster.processes() if os.path.join(cluster.temp, "own") in _cmdline_of(p)]
+    assert own == [], own
+
+
+def _cmdline_of(pid: int) -> str:
+    from raycluster import _cmdline
+
+    return _cmdline(pid)
