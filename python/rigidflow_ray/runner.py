@@ -296,7 +296,8 @@ def _process(
     task_options = dict(
         num_cpus=opts.cpus_per_log,
         max_retries=opts.max_retries,
-        retry_exceptions=False,
+        # rigidflow ended by a signal is retried; its own verdicts are results, not errors.
+        retry_exceptions=[task.RigidflowKilled],
     )
     threads = max(1, int(opts.cpus_per_log))
     refs = {}
@@ -333,7 +334,7 @@ def _process(
                         "seconds": 0.0,
                         "node": None,
                         "host": None,
-                        "error": f"ray: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
+                        "error": _ray_error(e),
                     }
                 row["finished_s"] = round(time.monotonic() - t0, 3)
                 row["rel"] = job.rel
@@ -354,6 +355,17 @@ def _process(
         seen = {}
     for job in todo:
         rows[job.index]["attempts"] = len(seen.get(job.index, [])) or None
+
+
+def _ray_error(e: BaseException) -> str:
+    """One line for a task that Ray gave up on: the task's own exception when it raised
+    one (retries exhausted), else Ray's (its node or worker died every time, cancelled)."""
+    cause = getattr(e, "cause", None)
+    if isinstance(cause, task.RigidflowKilled):
+        return f"{cause} (every attempt)"
+    text = str(cause if cause is not None else e).strip()
+    first = text.splitlines()[0] if text else ""
+    return f"ray: {type(cause if cause is not None else e).__name__}: {first}"
 
 
 def _cancel(pending: list, refs: dict, rows: Dict[int, Dict[str, Any]], t0: float) -> None:

@@ -8,12 +8,13 @@ output the driver could not vouch for is handed to ``rigidflow process --skip-ex
 (a symlink to a local one, a download of a remote one), which keeps it when it is a run
 of this input with these settings.
 
-rigidflow's own outcomes are results, never exceptions, so Ray does not retry them
-(``retry_exceptions=False``): exit 0 ``ok``, exit 3 ``partial`` (the output holds every
-pair read, its record says ``incomplete: ...``, and it is published so), exit 1/2
-``failed`` with stderr's last line. Only the death of the worker or its node (Ray's
-system failures) makes Ray run the task again elsewhere (``max_retries``); rigidflow is
-started with ``PR_SET_PDEATHSIG`` so that it dies with its worker.
+rigidflow's own outcomes are results, never exceptions, so Ray does not retry them:
+exit 0 ``ok``, exit 3 ``partial`` (the output holds every pair read, its record says
+``incomplete: ...``, and it is published so), exit 1/2 ``failed`` with stderr's last
+line. Only the death of the worker or its node (Ray's system failures), or of rigidflow
+by a signal (:class:`RigidflowKilled`, the one exception Ray retries), makes Ray run the
+task again (``max_retries``); rigidflow is started with ``PR_SET_PDEATHSIG`` so that it
+dies with its worker.
 """
 
 from __future__ import annotations
@@ -109,6 +110,12 @@ def _die_with_parent_fn():
 
 class NodeLost(Exception):
     """The process that started this worker (the raylet) is gone."""
+
+
+class RigidflowKilled(Exception):
+    """``rigidflow`` was ended by a signal (the OOM killer, an operator, a dying node):
+    not a verdict on the log, so the runner lets Ray retry the task (``retry_exceptions``),
+    within ``--max-retries``."""
 
 
 def _check_parent(parent: Optional[int]) -> None:
@@ -212,6 +219,8 @@ def process_one(spec: Dict[str, Any]) -> Dict[str, Any]:
         # Leave as a dead worker does: Ray counts it as a system failure and retries.
         shutil.rmtree(work, ignore_errors=True)
         os._exit(1)
+    except RigidflowKilled:
+        raise
     except BinaryMissing as e:
         row.update(status="failed", exit_code=1, error=str(e))
     except Exception as e:  # noqa: BLE001 - storage errors etc. become the log's error
@@ -292,9 +301,8 @@ def _run(spec: Dict[str, Any], work: str, row: Dict[str, Any]) -> None:
         row.update(status="partial", pairs=pairs, error=_error_line(proc.stderr))
         return
     if rc < 0:
-        error = f"rigidflow killed by signal {-rc}"
-    else:
-        error = _error_line(proc.stderr) or f"rigidflow exited {rc}"
+        raise RigidflowKilled(f"{in_url}: rigidflow killed by signal {-rc}")
+    error = _error_line(proc.stderr) or f"rigidflow exited {rc}"
     row.update(status="partial" if rc == 3 else "failed", pairs=pairs, error=error)
 
 

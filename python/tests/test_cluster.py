@@ -219,6 +219,47 @@ def teardown_module(module):
         print("\nfigures:", FIGURES)
 
 
+def test_rigidflow_killed_by_a_signal_is_retried(cluster, cli, rigidflow, tmp_path):
+    """rigidflow ended by a signal (the OOM killer, say) is no verdict on the log: Ray runs
+    the task again, and the output is whole."""
+    from raycluster import pids_matching
+
+    if len(cluster.alive_nodes()) < 2:
+        cluster.start_worker()
+    logs = tmp_path / "logs"
+    names = ["v0.mcap", "v1.mcap"]
+    for i, name in enumerate(names):
+        synth(rigidflow, str(logs / name), 200 + i, frames=40)
+    out = str(tmp_path / "results")
+    exe = os.path.join(os.path.dirname(sys.executable), "rigidflow-ray")
+    proc = subprocess.Popen(
+        [exe, "run", str(logs), "--out", out, "--address", cluster.address, "--rigidflow", rigidflow],
+        env=cluster.env(),
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        victim = _wait_for(
+            lambda: [p for p in pids_matching(f"{rigidflow} process ") if "v0.mcap" in _cmdline_of(p)],
+            120,
+            "rigidflow processing v0.mcap",
+        )
+        os.kill(victim[0], signal.SIGKILL)
+        _, stderr = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    rows = by_name(report(out))
+    assert rows["v0.mcap"]["status"] == "ok" and rows["v0.mcap"]["attempts"] == 2, rows["v0.mcap"]
+    assert rows["v1.mcap"]["attempts"] == 1, rows["v1.mcap"]
+    assert temp_files(out) == []
+    for name in names:
+        want = str(tmp_path / "direct" / name)
+        assert direct(rigidflow, str(logs / name), want) == 0
+        assert filecmp.cmp(want, os.path.join(out, name), shallow=False), name
+
+
 def test_without_address_a_ray_of_its_own_runs_on_loopback(cluster, rigidflow, small_logs, tmp_path):
     """The one-machine way: no --address, so the run starts a Ray of its own (on
     127.0.0.1, in a private temp dir here) and stops it at the end."""
