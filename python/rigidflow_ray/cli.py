@@ -54,8 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--address",
         metavar="ADDR",
-        help="Ray cluster: HOST:PORT (the GCS), ray://HEAD:10001 (Ray Client), or auto (the one `ray start` runs here); "
-        "default $RAY_ADDRESS, else a Ray of the run's own on this machine, stopped at the end",
+        help="Ray cluster: HOST:PORT (the GCS), ray://HEAD:10001 (Ray Client), auto (the one `ray start` runs here) "
+        "or local (a new Ray of the run's own, on 127.0.0.1, stopped at the end); default: $RAY_ADDRESS, "
+        "else the Ray `ray start` runs on this machine, else local",
     )
     r.add_argument(
         "--cpus-per-log",

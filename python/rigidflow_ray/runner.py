@@ -10,7 +10,7 @@ import socket
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 from rigidflow_ray import (
     UserError,
@@ -80,17 +80,53 @@ def _reachable(address: str) -> None:
         raise UserError(f"cannot reach the Ray cluster at {address}: {e}") from e
 
 
-def _address(opts: Options) -> Optional[str]:
-    """The cluster to join: ``--address``, else ``$RAY_ADDRESS``; ``None`` for a Ray of
-    the run's own on this machine (also for ``local``)."""
+def _running_local_ray() -> Optional[str]:
+    """The address of the Ray that ``ray start`` runs on this machine (the one a plain
+    ``ray.init()`` joins: Ray's ``ray_current_cluster`` file), or ``None``."""
+    try:
+        from ray._private import services
+
+        return services.canonicalize_bootstrap_address(None)
+    except Exception:  # noqa: BLE001 - none found, or an unknown Ray: start one
+        return None
+
+
+def plan_address(opts: Options) -> Tuple[str, bool]:
+    """Which Ray the run uses, as Ray's own ``ray.init()`` chooses: ``--address``, else
+    ``$RAY_ADDRESS``, else the Ray ``ray start`` runs on this machine, else a new Ray of
+    the run's own (``local`` asks for that one directly). Returns the address for
+    ``ray.init`` and whether it is the run's own Ray."""
     address = opts.address or os.environ.get("RAY_ADDRESS") or None
-    return None if address == "local" else address
+    if address == "local":
+        return "local", True
+    if address:
+        return address, False
+    running = _running_local_ray()
+    if running:
+        return running, False
+    return "local", True
 
 
-def connect(opts: Options) -> None:
-    """``ray.init`` for ``opts.address`` (``None``: a Ray of the run's own on this
-    machine, started here and stopped at the end), with the runtime environment the
-    tasks need (``--env``, ``--runtime-env``)."""
+#: Ray's switch for a single-machine Ray: its nodes then use the loopback address.
+LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+def _loopback_only() -> None:
+    """Makes a Ray started here serve this machine only: its processes listen on
+    127.0.0.1, not on the machine's outside address (unless the user set the switch)."""
+    if os.environ.setdefault(LOCAL_ONLY_ENV, "0").lower() in ("0", "false"):
+        try:
+            from ray._private import ray_constants
+
+            ray_constants.ENABLE_RAY_CLUSTER = False  # read at import; Ray is imported
+        except Exception:  # noqa: BLE001 - then the outside address it is
+            pass
+
+
+def connect(opts: Options, address: str, own: bool) -> None:
+    """``ray.init`` for ``address`` (``own``: a new Ray of the run's own on this machine,
+    started here and stopped at the end), with the runtime environment the tasks need
+    (``--env``, ``--runtime-env``)."""
     import ray
 
     runtime_env = dict(opts.runtime_env)
@@ -101,18 +137,17 @@ def connect(opts: Options) -> None:
         logging_level=logging.WARNING,
         log_to_driver=False,
     )
-    address = _address(opts)
-    if address and address != "auto":
-        _reachable(address)
-    if not address:
-        # "local": a new Ray, never one that `ray start` left running here.
-        address = "local"
+    if own:
+        _loopback_only()
         kwargs["include_dashboard"] = False
+    elif address != "auto":
+        _reachable(address)
     try:
         ray.init(address=address, **kwargs)
     except Exception as e:  # noqa: BLE001 - Ray raises many kinds; all mean "not connected"
-        where = "a local Ray" if address == "local" else address
-        raise UserError(f"cannot connect to {where}: {type(e).__name__}: {e}") from e
+        where = "a local Ray" if own else address
+        hint = "" if own or opts.address else " (found in $RAY_ADDRESS or left by `ray start`; --address local starts a new one)"
+        raise UserError(f"cannot connect to {where}{hint}: {type(e).__name__}: {e}") from e
 
 
 def _probe(opts: Options) -> Dict[str, Any]:
@@ -146,19 +181,11 @@ def _fast_checks(jobs: List[discover.Job], opts: Options, sha: str) -> Dict[int,
         return dict(zip((j.index for j in jobs), pool.map(one, jobs)))
 
 
-#: Ray's switch for a single-machine Ray: its nodes then use the loopback address.
-LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
-
-
 def run(opts: Options) -> int:
     """Does the whole run and returns the exit code (see :mod:`rigidflow_ray.report`)."""
-    local_ray = _address(opts) is None
-    if local_ray:
-        # A Ray started here serves this machine only: on 127.0.0.1, not on the
-        # machine's outside address (read when Ray is imported).
-        os.environ.setdefault(LOCAL_ONLY_ENV, "0")
     import ray
 
+    address, local_ray = plan_address(opts)
     t0 = time.monotonic()
     started_at = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     jobs = discover.plan(opts.patterns, opts.out, opts.s3_endpoint)
@@ -177,7 +204,7 @@ def run(opts: Options) -> int:
                 raise UserError(str(e)) from e
         else:
             t = time.monotonic()
-            connect(opts)
+            connect(opts, address, local_ray)
             connected = True
             ident = _probe(opts)
             connect_s += time.monotonic() - t
@@ -207,7 +234,7 @@ def run(opts: Options) -> int:
         progress = Progress(len(jobs), already=len(rows))
         if todo and not connected:
             t = time.monotonic()
-            connect(opts)
+            connect(opts, address, local_ray)
             connected = True
             connect_s += time.monotonic() - t
         cpus = (
@@ -215,7 +242,8 @@ def run(opts: Options) -> int:
             if connected
             else 0
         )
-        where = f" on {cpus:g} CPUs, {opts.cpus_per_log:g} per log" if todo else ""
+        ray_name = "a Ray of its own" if local_ray else f"the Ray at {address}"
+        where = f" on {ray_name}, {cpus:g} CPUs, {opts.cpus_per_log:g} per log" if todo else ""
         progress.say(
             f"{len(jobs)} logs: {len(rows)} skipped (provenance matches), {len(todo)} to process"
             f"{where}; {ident['version']} at {ident['path']}"
@@ -242,6 +270,7 @@ def run(opts: Options) -> int:
         "patterns": opts.patterns,
         "out": opts.out,
         "address": opts.address,
+        "ray": "own" if local_ray else address,
         "cpus_per_log": opts.cpus_per_log,
         "process_args": opts.process_args,
         "rigidflow": ident,

@@ -146,7 +146,11 @@ class Cluster:
 
     def __init__(self, root: Optional[str] = None, cpus: int = 1) -> None:
         # Short: Ray's unix socket paths live under it (at most 107 bytes).
-        self.temp = tempfile.mkdtemp(prefix="rfray-", dir=root or "/tmp")
+        # TMP/ray, so that with RAY_TMPDIR=TMP a plain ray.init() finds this cluster
+        # (its ray_current_cluster file) as it finds one `ray start` runs in /tmp/ray.
+        self.tmpdir = tempfile.mkdtemp(prefix="rfray-", dir=root or "/tmp")
+        self.temp = os.path.join(self.tmpdir, "ray")
+        os.makedirs(self.temp)
         self.token = secrets.token_hex(32)
         self.gcs_port = free_port()
         self.address = f"{NODE_IP}:{self.gcs_port}"
@@ -302,4 +306,4 @@ class Cluster:
         while descendants(os.getpid(), zombies=True) and time.monotonic() < deadline:
             reap()
             time.sleep(0.05)
-        shutil.rmtree(self.temp, ignore_errors=True)
+        shutil.rmtree(self.tmpdir, ignore_errors=True)

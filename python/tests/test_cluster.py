@@ -261,8 +261,9 @@ def test_rigidflow_killed_by_a_signal_is_retried(cluster, cli, rigidflow, tmp_pa
 
 
 def test_without_address_a_ray_of_its_own_runs_on_loopback(cluster, rigidflow, small_logs, tmp_path):
-    """The one-machine way: no --address, so the run starts a Ray of its own (on
-    127.0.0.1, in a private temp dir here) and stops it at the end."""
+    """The one-machine way: no --address and no `ray start` Ray on the machine (none in
+    the temp dir given here), so the run starts a Ray of its own, on 127.0.0.1, and
+    stops it at the end."""
     from conftest import run_cli
 
     env = cluster.env()
@@ -273,14 +274,33 @@ def test_without_address_a_ray_of_its_own_runs_on_loopback(cluster, rigidflow, s
     assert r.code == 0, r.stderr
     doc = report(out)
     assert [row["status"] for row in doc["logs"]] == ["ok"] * 2, doc["logs"]
-    assert doc["meta"]["address"] is None and doc["totals"]["connect_s"] > 0
+    assert doc["meta"]["ray"] == "own" and doc["totals"]["connect_s"] > 0
     for log, row in zip(logs, doc["logs"]):
         want = str(tmp_path / "direct" / os.path.basename(log))
         assert direct(rigidflow, log, want) == 0
         assert filecmp.cmp(want, row["output"], shallow=False), log
+    # On the loopback address: the GCS says where it listened.
+    with open(os.path.join(env["RAY_TMPDIR"], "ray", "session_latest", "logs", "gcs_server.out")) as f:
+        assert "127.0.0.1:" in f.read()
     # Its Ray ended with the run: no process of it is left.
     own = [p for p in cluster.processes() if os.path.join(cluster.temp, "own") in _cmdline_of(p)]
     assert own == [], own
+
+
+def test_without_address_the_ray_that_ray_start_runs_here_is_joined(cluster, rigidflow, small_logs, tmp_path):
+    """As a plain ray.init() does: no --address, and a Ray that `ray start` runs on this
+    machine (the test cluster, found through its temp dir) is the one used."""
+    from conftest import run_cli
+
+    env = cluster.env()
+    env["RAY_TMPDIR"] = cluster.tmpdir
+    out = str(tmp_path / "results")
+    r = run_cli(["run", os.path.join(small_logs, "a"), "--out", out, "--rigidflow", rigidflow], env)
+    assert r.code == 0, r.stderr
+    doc = report(out)
+    assert doc["meta"]["ray"] == cluster.address, doc["meta"]
+    assert [row["status"] for row in doc["logs"]] == ["ok"] * 2, doc["logs"]
+    assert "on the Ray at " + cluster.address in r.stderr, r.stderr
 
 
 def _cmdline_of(pid: int) -> str:
