@@ -111,9 +111,11 @@ def plan_address(opts: Options) -> Tuple[str, bool]:
 LOCAL_ONLY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
-def _loopback_only() -> None:
+def _own_ray_env() -> None:
     """Makes a Ray started here serve this machine only: its processes listen on
-    127.0.0.1, not on the machine's outside address (unless the user set the switch)."""
+    127.0.0.1, not on the machine's outside address, and report no usage statistics
+    (unless the user set either switch)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if os.environ.setdefault(LOCAL_ONLY_ENV, "0").lower() in ("0", "false"):
         try:
             from ray._private import ray_constants
@@ -138,7 +140,7 @@ def connect(opts: Options, address: str, own: bool) -> None:
         log_to_driver=False,
     )
     if own:
-        _loopback_only()
+        _own_ray_env()
         kwargs["include_dashboard"] = False
     elif address != "auto":
         _reachable(address)
