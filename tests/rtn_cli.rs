@@ -222,8 +222,10 @@ fn sharper_masks_and_the_pose() {
 /// stats name the method; and it is refused without the network.
 #[test]
 fn the_network_pose_alone() {
-    use rigidflow::log::aux::{AuxMessage, AuxReader};
-    use rigidflow::log::rgbd::{scan, RgbdOptions, RgbdReader};
+    use rigidflow::log::auxiliary::{AuxMessage, AuxReader};
+    use rigidflow::log::discovery::RgbdOptions;
+    use rigidflow::log::rgbd::RgbdReader;
+    use rigidflow::log::scan::scan;
     use rigidflow::log::{topics, LogReader};
     use rigidflow::rtn::RtnModel;
     let dir = tempfile::tempdir().unwrap();

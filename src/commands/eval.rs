@@ -18,11 +18,12 @@ use super::Outcome;
 use crate::cli::EvalArgs;
 use crate::eval::{end_point_error, relative_pose_error, rigidity_score};
 use crate::frame::{FlowField, Mask, RgbdFrame};
-use crate::log::aux::{AuxMessage, AuxReader};
-use crate::log::rgbd::{scan, RgbdReader};
+use crate::log::auxiliary::{AuxMessage, AuxReader};
+use crate::log::rgbd::RgbdReader;
+use crate::log::scan::scan;
 use crate::log::{topics, LogReader};
 use crate::motion;
-use crate::pipeline::pair::PoseMethod;
+use crate::outputs::read::{has_estimate, has_topic, OutputMessages};
 
 pub mod poses;
 
@@ -370,7 +371,7 @@ fn evaluate_synth_log(
     output: &std::path::Path,
     gt_path: &std::path::Path,
     gt_reader: &LogReader,
-    gt_scan: &crate::log::rgbd::LogScan,
+    gt_scan: &crate::log::scan::LogScan,
     stream: &crate::cli::StreamArgs,
 ) -> anyhow::Result<LogPairs> {
     let streams = gt_scan.rgbd_streams(gt_path, &stream.options(None))?;
@@ -383,11 +384,7 @@ fn evaluate_synth_log(
         ],
     )?;
     let out_reader = LogReader::open(output)?;
-    let has = |topic: &str| {
-        out_reader
-            .summary()
-            .is_none_or(|s| s.channels.values().any(|c| c.topic == topic))
-    };
+    let has = |topic: &str| has_topic(&out_reader, topic);
     let (has_flow, has_ef, has_psf) = (
         has(topics::OPTICAL_FLOW),
         has(topics::EGO_FLOW),
@@ -408,7 +405,7 @@ fn evaluate_synth_log(
         topics::CAMERA_MOTION,
         topics::STATS,
     ];
-    let mut out = AuxReader::new(&out_reader, &out_topics)?;
+    let mut out = OutputMessages::new(&out_reader, &out_topics)?;
     let mut pairs = Vec::new();
     let mut missing = 0usize;
     let mut missing_buckets = [0usize; 3];
@@ -466,7 +463,7 @@ fn evaluate_synth_log(
                     refined,
                     pose_source,
                     ..
-                }) => refined || pose_source == PoseMethod::Rtn.name(),
+                }) => has_estimate(refined, &pose_source),
                 _ => false,
             };
             let gt_ef = motion::ego_motion_flow(&f0.intrinsics, &f0.depth_m, &gt_c1)?;
@@ -581,7 +578,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
     let report = match evaluate(args)? {
         Report::Synth(report) => report,
         Report::Poses(report) => {
-            if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
+            if let Some(rec) = crate::viz::Recorder::open(&args.viz.options(), "rigidflow")? {
                 poses::log_to_rerun(rec, &report)?;
             }
             if args.json {
@@ -592,7 +589,7 @@ pub fn run(args: &EvalArgs) -> anyhow::Result<Outcome> {
             return Ok(Outcome::Complete);
         }
     };
-    if let Some(rec) = crate::viz::Recorder::from_args(&args.viz, "rigidflow")? {
+    if let Some(rec) = crate::viz::Recorder::open(&args.viz.options(), "rigidflow")? {
         log_to_rerun(rec, &report)?;
     }
     if args.json {

@@ -11,11 +11,11 @@ use anyhow::Context;
 
 use super::Outcome;
 use crate::cli::TrainArgs;
-use crate::rtn::validate::{evaluate, validation_set};
-use crate::rtn::{
-    load_checkpoint, train_with, RtnConfig, RtnModel, TrainConfig, TrainEvent, TrainOptions,
-    ValidationReport,
+use crate::rtn::train::validate::{evaluate, validation_set};
+use crate::rtn::train::{
+    load_checkpoint, train_with, TrainConfig, TrainEvent, TrainOptions, ValidationReport,
 };
+use crate::rtn::{RtnConfig, RtnModel};
 
 /// The checkpoint folder: `--checkpoint-dir`, else the output with extension `.ckpt`.
 fn checkpoint_dir(args: &TrainArgs) -> PathBuf {
@@ -210,21 +210,23 @@ pub fn run(args: &TrainArgs) -> anyhow::Result<Outcome> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use clap::Parser;
+    use crate::cli::{Cli, Command};
 
-    /// `TrainArgs` as a parser of its own.
-    #[derive(Debug, Parser)]
-    struct Cli {
-        #[command(flatten)]
-        args: TrainArgs,
+    /// `TrainArgs` of `rigidflow ARGV…` (ARGV starts with `train`).
+    fn parse(argv: Vec<&str>) -> TrainArgs {
+        let argv = [vec!["rigidflow"], argv].concat();
+        match Cli::parse_args(argv).unwrap().command {
+            Some(Command::Train(a)) => a,
+            other => panic!("parsed as {other:?}"),
+        }
     }
 
     #[test]
     fn the_default_command_is_the_shipped_recipe() {
         // Proves that `rigidflow train` with no options trains models/rtn.safetensors's
         // configuration, so the model card's regeneration command is just that.
-        let cli = Cli::try_parse_from(["train"]).unwrap();
-        assert_eq!(fresh_config(&cli.args), TrainConfig::shipped());
+        let args = parse(vec!["train"]);
+        assert_eq!(fresh_config(&args), TrainConfig::shipped());
     }
 
     fn args(out: &Path, extra: &[&str]) -> TrainArgs {
@@ -246,7 +248,7 @@ mod tests {
             "2",
         ];
         argv.extend_from_slice(extra);
-        Cli::try_parse_from(argv).unwrap().args
+        parse(argv)
     }
 
     #[test]
@@ -272,7 +274,7 @@ mod tests {
         );
         run(&a).unwrap();
         let ckpt = dir.join("m.ckpt");
-        let steps: Vec<usize> = crate::rtn::checkpoint::checkpoints_in(&ckpt)
+        let steps: Vec<usize> = crate::rtn::train::checkpoint::checkpoints_in(&ckpt)
             .unwrap()
             .into_iter()
             .map(|(s, _)| s)
@@ -344,6 +346,6 @@ mod tests {
         let e = format!("{:#}", run(&a).unwrap_err());
         assert!(e.contains("--features cuda"), "{e}");
         assert!(!dir.exists());
-        assert!(Cli::try_parse_from(["train", "--device", "tpu"]).is_err());
+        assert!(Cli::parse_args(["rigidflow", "train", "--device", "tpu"]).is_err());
     }
 }
