@@ -55,7 +55,7 @@ fn static_real_scenes_come_out_static() {
 /// the default output is at least 98 % rigid on average and 95 % on its worst pair
 /// (0.47 and 0.08 before), and its camera motion is no worse than refine-only's: RPE(t)
 /// and RPE(r) a pair within 1 % (it was 3× worse: the network's mask dragged the pose;
-/// then 3 % worse, from the five pairs whose mask the all-pixel motion now outweighs).
+/// then 3 % worse, from the four pairs whose mask the all-pixel motion now outweighs).
 #[test]
 fn a_handheld_static_office_is_static_and_the_pose_is_not_dragged() {
     let dir = tempfile::tempdir().unwrap();
