@@ -89,17 +89,20 @@ class Result:
     seconds: float
 
 
+def rigidflow_ray_exe() -> str:
+    """The installed ``rigidflow-ray`` console script, beside this venv's python."""
+    return os.path.join(os.path.dirname(sys.executable), "rigidflow-ray")
+
+
 def run_cli(args: List[str], env: Optional[Dict[str, str]] = None, timeout: float = 240) -> Result:
     """Runs the installed ``rigidflow-ray`` console script."""
-    exe = os.path.join(os.path.dirname(sys.executable), "rigidflow-ray")
     t = time.monotonic()
-    r = subprocess.run([exe, *args], env=env, capture_output=True, text=True, timeout=timeout)
+    r = subprocess.run([rigidflow_ray_exe(), *args], env=env, capture_output=True, text=True, timeout=timeout)
     return Result(r.returncode, r.stderr, time.monotonic() - t)
 
 
-@pytest.fixture
-def cli(cluster, rigidflow):
-    """``cli(args...)``: ``rigidflow-ray`` against the cluster, with ``--rigidflow``."""
+def cli_against(cluster, rigidflow: str):
+    """``go(args...)``: ``rigidflow-ray run`` against ``cluster``, with ``--rigidflow``."""
 
     def go(*args: str, env: Optional[Dict[str, str]] = None, process_args: List[str] = ()) -> Result:
         full = ["run", *args, "--address", cluster.address, "--rigidflow", rigidflow]
@@ -111,6 +114,12 @@ def cli(cluster, rigidflow):
         return run_cli(full, e)
 
     return go
+
+
+@pytest.fixture
+def cli(cluster, rigidflow):
+    """``cli(args...)``: ``rigidflow-ray`` against the cluster, with ``--rigidflow``."""
+    return cli_against(cluster, rigidflow)
 
 
 @pytest.fixture(scope="session")

@@ -10,11 +10,10 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
-from conftest import SMALL, direct, synth
+from conftest import SMALL, cli_against, direct, rigidflow_ray_exe, synth
 from helpers import by_name, files_under, report, status, temp_files
 
 #: Figures printed at the end (run pytest with -s to see them).
@@ -32,18 +31,7 @@ def first_run(small_logs, cli, tmp_path_factory):
 # `cli` is function-scoped; the module fixture needs its own.
 @pytest.fixture(scope="module")
 def cli(cluster, rigidflow):
-    from conftest import run_cli
-
-    def go(*args, env=None, process_args=()):
-        full = ["run", *args, "--address", cluster.address, "--rigidflow", rigidflow]
-        if process_args:
-            full += ["--", *process_args]
-        e = cluster.env()
-        if env:
-            e.update(env)
-        return run_cli(full, e)
-
-    return go
+    return cli_against(cluster, rigidflow)
 
 
 def test_outputs_are_byte_identical_to_rigidflow_process(first_run, small_logs, rigidflow, tmp_path):
@@ -139,6 +127,17 @@ def test_process_arguments_rigidflow_refuses_stop_the_run(small_logs, cli, tmp_p
     assert [f for f in files_under(out) if f.endswith(".mcap")] == []
 
 
+def _start_run(cluster, rigidflow: str, logs, out: str) -> subprocess.Popen:
+    """``rigidflow-ray run LOGS --out OUT`` against ``cluster`` in the background, its
+    stderr piped, for a test that acts on the cluster while it runs."""
+    return subprocess.Popen(
+        [rigidflow_ray_exe(), "run", str(logs), "--out", out, "--address", cluster.address, "--rigidflow", rigidflow],
+        env=cluster.env(),
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
 def _wait_for(predicate, timeout: float, what: str):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -164,14 +163,8 @@ def test_killing_the_worker_raylet_reruns_its_task_on_the_head(cluster, cli, rig
         synth(rigidflow, str(logs / name), 100 + i, frames=40)
     out = str(tmp_path / "results")
     head = cluster.node_id("head")
-    exe = os.path.join(os.path.dirname(sys.executable), "rigidflow-ray")
     t0 = time.monotonic()
-    proc = subprocess.Popen(
-        [exe, "run", str(logs), "--out", out, "--address", cluster.address, "--rigidflow", rigidflow],
-        env=cluster.env(),
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_run(cluster, rigidflow, logs, out)
     try:
         _wait_for(lambda: _writing_on(cluster.scratch["worker"]), 120, "a task writing on the worker node")
         raylet = cluster.raylet_pid("worker")
@@ -231,13 +224,7 @@ def test_rigidflow_killed_by_a_signal_is_retried(cluster, cli, rigidflow, tmp_pa
     for i, name in enumerate(names):
         synth(rigidflow, str(logs / name), 200 + i, frames=40)
     out = str(tmp_path / "results")
-    exe = os.path.join(os.path.dirname(sys.executable), "rigidflow-ray")
-    proc = subprocess.Popen(
-        [exe, "run", str(logs), "--out", out, "--address", cluster.address, "--rigidflow", rigidflow],
-        env=cluster.env(),
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_run(cluster, rigidflow, logs, out)
     try:
         victim = _wait_for(
             lambda: [p for p in pids_matching(f"{rigidflow} process ") if "v0.mcap" in _cmdline_of(p)],
