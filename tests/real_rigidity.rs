@@ -10,11 +10,12 @@ mod common;
 use common::*;
 use std::path::Path;
 
-/// Static real scenes: TUM fr1 (Kinect, fast handheld motion, 4 pairs) and the built-in
-/// sample (the same camera at 160×120) come out at least 99 % rigid on every pair;
-/// Redwood (rendered, with a glass door whose flow follows what is behind it) at least
-/// 95 % and 98 % on average; the sample's run prints no note of a dropped mask. Before
-/// the calibrated decision TUM fr1's first two pairs came out 90 % moving.
+/// Static real scenes: TUM fr1 (Kinect, fast handheld motion, 4 pairs), the built-in
+/// sample (the same camera at 160×120) and Redwood (JPEG colour, with a grained metal
+/// door post whose flow takes the wall's behind it, 5 px off its true motion) come out
+/// at least 99 % rigid on every pair; the sample's run prints no note of a dropped mask.
+/// Before the calibrated decision TUM fr1's first two pairs came out 90 % moving; before
+/// the images' evidence (`refine::photometric`) Redwood's last pair was 96 % rigid.
 #[test]
 fn static_real_scenes_come_out_static() {
     let dir = tempfile::tempdir().unwrap();
@@ -22,7 +23,7 @@ fn static_real_scenes_come_out_static() {
     let mut logs = vec![("sample", sample, 0.99, 0.99)];
     for (format, dataset, min, mean) in [
         ("tum", "tum-fr1-static", 0.99, 0.99),
-        ("redwood", "redwood-static", 0.95, 0.98),
+        ("redwood", "redwood-static", 0.99, 0.99),
     ] {
         let log = dir.path().join(format!("{dataset}.mcap"));
         import_ok(format, dataset, &log, &[]);

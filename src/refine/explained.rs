@@ -36,6 +36,7 @@ use crate::flow::consistency::round_trip_error_px;
 use crate::frame::{DepthImage, FlowField, Mask, Plane};
 use crate::motion;
 use crate::refine::is_rigid;
+use crate::refine::photometric::WarpEvidence;
 use crate::refine::regions::{MovingRegions, NO_REGION};
 
 /// Median of the Rayleigh distribution divided by its σ: `√(2 ln 2)`.
@@ -213,19 +214,46 @@ pub(crate) fn residual(flow: &[f32; 2], ego: &[f32; 2]) -> f32 {
 /// its majority, not pixel by pixel: a slow mover's flow comes within the flow's error of
 /// the camera's at some of its pixels by chance, and a static surface's blurred flow
 /// misses it at some of its pixels. Regions without a verdict keep the mask's call.
+///
+/// With the images' evidence ([`WarpEvidence`], for the mask's moving pixels at least) a
+/// region is also static where the camera motion lines its pixels up: frame t+1 warped
+/// by the ego-motion flow errs by less than [`RegionThresholds::photometric_share`] of
+/// what the region's texture says the displacement between its flow and that motion
+/// would cost if it were real, and that cost is well above the noise (a flow that is
+/// wrong on a static surface cannot make the camera motion misalign it; a flat region
+/// says nothing either way).
 pub fn calibrated_rigidity(
     rigidity: &Mask,
     depth0_m: &DepthImage,
     verdicts: &[u8],
+    images: Option<&WarpEvidence>,
     thresholds: &RegionThresholds,
 ) -> Mask {
     let regions = MovingRegions::on_surfaces(rigidity, depth0_m, SURFACE_DEPTH_RATIO);
     let mut explained = vec![0usize; regions.count()];
     let mut judged = vec![0usize; regions.count()];
-    for (&l, &v) in regions.label.iter().zip(verdicts) {
-        if l != NO_REGION && v != UNKNOWN {
-            judged[l as usize] += 1;
-            explained[l as usize] += (v == EXPLAINED) as usize;
+    // Per region: summed warp errors under the flow and under the motion, the cost the
+    // displacement between them would have, and the pixels summed (f64, in raster
+    // order).
+    let mut warp = vec![[0.0f64; 4]; regions.count()];
+    for (i, (&l, &v)) in regions.label.iter().zip(verdicts).enumerate() {
+        if l == NO_REGION {
+            continue;
+        }
+        if v == UNKNOWN {
+            // No usable flow (occluded, or leaving the image): no warp lines it up.
+            continue;
+        }
+        judged[l as usize] += 1;
+        explained[l as usize] += (v == EXPLAINED) as usize;
+        if let Some(&[f, e, p]) = images.and_then(|w| w.errors.get(i)) {
+            if f.is_finite() && e.is_finite() && p.is_finite() {
+                let sums = &mut warp[l as usize];
+                sums[0] += f as f64;
+                sums[1] += e as f64;
+                sums[2] += p as f64;
+                sums[3] += 1.0;
+            }
         }
     }
     // The mask's moving claims judged together first: the share the motion does not
@@ -240,7 +268,15 @@ pub fn calibrated_rigidity(
     let refuted: Vec<bool> = explained
         .iter()
         .zip(&judged)
-        .map(|(&e, &j)| j > 0 && e as f64 >= refuted_from * j as f64)
+        .zip(&warp)
+        .map(|((&e, &j), &[flow, ego, cost, n])| {
+            let by_flow = j > 0 && e as f64 >= refuted_from * j as f64;
+            let by_images = images.is_some_and(|w| {
+                cost >= thresholds.photometric_snr * n * w.noise_grey2 as f64
+                    && ego - flow <= thresholds.photometric_share * cost
+            });
+            by_flow || by_images
+        })
         .collect();
     let mut out = rigidity.clone();
     for (o, &l) in out.data.iter_mut().zip(&regions.label) {
@@ -262,6 +298,13 @@ pub struct RegionThresholds {
     /// ...a region is static only from this share: where the mask is trusted, a slow
     /// mover within the flow's error stays moving.
     pub trusted_refuted_from: f64,
+    /// A region is static, whatever its flow, where frame t+1 warped by the camera
+    /// motion errs by at most this share of the cost its flow's displacement from the
+    /// motion would have, more than the optical flow's warp (summed squared luma
+    /// differences; see [`crate::refine::photometric`])...
+    pub photometric_share: f64,
+    /// ...and that cost is at least this many times the noise of the region's pixels.
+    pub photometric_snr: f64,
 }
 
 impl RegionThresholds {
@@ -281,6 +324,8 @@ impl Default for RegionThresholds {
             refuted_from: 0.6,
             trusted_from_confirmed: 0.3,
             trusted_refuted_from: 0.8,
+            photometric_share: 0.15,
+            photometric_snr: 4.0,
         }
     }
 }
@@ -729,7 +774,8 @@ mod tests {
     /// A moving region mostly explained is static as a whole, its unknown pixels too; one
     /// mostly unexplained stays moving, all of it; a region split from it by a depth edge
     /// is judged on its own; where the mask's claims are mostly confirmed (trusted), a
-    /// region needs a larger explained share.
+    /// region needs a larger explained share; a region whose images the motion lines up
+    /// nearly as well as its flow is static whatever its flow says.
     #[test]
     fn moving_regions_are_judged_as_a_whole() {
         let mut mask = Mask::filled(10, 1, 255);
@@ -744,7 +790,7 @@ mod tests {
         let (e, u, n) = (EXPLAINED, UNEXPLAINED, UNKNOWN);
         let verdicts = vec![e, e, n, u, u, u, u, e, e, e];
         let thresholds = RegionThresholds::default();
-        let out = calibrated_rigidity(&mask, &depth, &verdicts, &thresholds);
+        let out = calibrated_rigidity(&mask, &depth, &verdicts, None, &thresholds);
         // 1 m: 2 of 3 judged explained (≥ 0.6 when untrusted: 4 of 7 confirmed = 0.57
         // ≥ 0.3, so trusted: needs 0.8) → stays; the 3 m region: 1 of 4 → stays.
         assert_eq!(&out.data[..8], &[0; 8]);
@@ -752,7 +798,7 @@ mod tests {
             trusted_from_confirmed: 0.9,
             ..thresholds
         };
-        let out = calibrated_rigidity(&mask, &depth, &verdicts, &lenient);
+        let out = calibrated_rigidity(&mask, &depth, &verdicts, None, &lenient);
         assert_eq!(
             &out.data[..4],
             &[255; 4],
@@ -763,6 +809,21 @@ mod tests {
             &[0; 4],
             "explained pixel 7 stays with its region"
         );
+        // The images (noise 1 grey level²): on the 3 m region the motion's warp errs 2
+        // a pixel more than the flow's, 1 % of the 200 its displacement would cost on
+        // this texture (a flow wrong on a static surface), so it is static whatever its
+        // flow says; on the 1 m region 20 of 40 (a mover), so it stays moving.
+        let nan = [f32::NAN; 3];
+        let mut errors = vec![[4.0f32, 24.0, 40.0]; 4];
+        errors.extend([[10.0f32, 12.0, 200.0]; 4]);
+        errors.extend([nan; 2]);
+        let images = WarpEvidence {
+            errors,
+            noise_grey2: 1.0,
+        };
+        let out = calibrated_rigidity(&mask, &depth, &verdicts, Some(&images), &thresholds);
+        assert_eq!(&out.data[..4], &[0; 4], "a mover misaligned by the motion");
+        assert_eq!(&out.data[4..8], &[255; 4], "explained by the images");
     }
 
     /// The model floor is the median static residual as a Rayleigh σ, from consistent

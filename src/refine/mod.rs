@@ -32,6 +32,7 @@ pub mod explained;
 pub mod gauss_newton;
 mod masks;
 pub mod pair;
+pub mod photometric;
 pub mod problem;
 mod ransac;
 pub mod regions;

@@ -19,6 +19,7 @@ use crate::refine::direct::{DirectConfig, DirectInput};
 use crate::refine::explained::{
     self, ExplainConfig, FlowUncertainty, RefutationRule, RegionThresholds,
 };
+use crate::refine::photometric;
 use crate::refine::{self, RansacConfig, RefineConfig, RefineInput};
 
 /// How the camera motion is estimated.
@@ -482,7 +483,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         rigidity = snap(guide, &rigidity)?;
     }
     // Last, the calibrated decision: what the final motion explains within the flow's
-    // error is not moving, whatever the network and the snap said.
+    // error, or lines up in the images where the flow is wrong, is not moving, whatever
+    // the network and the snap said.
     if let (Some(u), Some(verify)) = (&fitted, cfg.verify) {
         let residuals = explained::motion_residuals_px(
             &f0.intrinsics,
@@ -493,8 +495,23 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             verify.explain.nearest_depth_m,
         );
         let verdicts = u.verdicts(&residuals);
-        rigidity =
-            explained::calibrated_rigidity(&rigidity, &f0.depth_m, &verdicts, &verify.regions);
+        let moving = |i: usize| rigidity.data.get(i).is_some_and(|&v| !refine::is_rigid(v));
+        let usable = |i: usize| u.round_trip_px.data.get(i).is_some_and(|e| e.is_finite());
+        let images = photometric::warp_evidence(
+            &f0.color,
+            &inputs.frame1.color,
+            inputs.forward_flow,
+            &motion.ego_motion_flow,
+            moving,
+            usable,
+        );
+        rigidity = explained::calibrated_rigidity(
+            &rigidity,
+            &f0.depth_m,
+            &verdicts,
+            Some(&images),
+            &verify.regions,
+        );
     }
     Ok(PairResult {
         cam1_from_cam0,
