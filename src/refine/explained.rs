@@ -216,12 +216,12 @@ pub(crate) fn residual(flow: &[f32; 2], ego: &[f32; 2]) -> f32 {
 /// misses it at some of its pixels. Regions without a verdict keep the mask's call.
 ///
 /// With the images' evidence ([`WarpEvidence`], for the mask's moving pixels at least) a
-/// region is also static where the camera motion lines its pixels up: frame t+1 warped
-/// by the ego-motion flow errs by less than [`RegionThresholds::photometric_share`] of
-/// what the region's texture says the displacement between its flow and that motion
-/// would cost if it were real, and that cost is well above the noise (a flow that is
-/// wrong on a static surface cannot make the camera motion misalign it; a flat region
-/// says nothing either way).
+/// region is also static where the camera motion lines its pixels up: warping frame t+1
+/// by the ego-motion flow instead of the optical flow adds at most
+/// [`RegionThresholds::photometric_share`] of the error that the displacement between
+/// the two would cause on the region's texture, and that error is well above the noise
+/// (a flow that is wrong on a static surface cannot make the camera motion misalign it;
+/// a flat region says nothing either way). Pixels without a usable flow are left out.
 pub fn calibrated_rigidity(
     rigidity: &Mask,
     depth0_m: &DepthImage,
@@ -298,12 +298,12 @@ pub struct RegionThresholds {
     /// ...a region is static only from this share: where the mask is trusted, a slow
     /// mover within the flow's error stays moving.
     pub trusted_refuted_from: f64,
-    /// A region is static, whatever its flow, where frame t+1 warped by the camera
-    /// motion errs by at most this share of the cost its flow's displacement from the
-    /// motion would have, more than the optical flow's warp (summed squared luma
+    /// A region is static, whatever its flow, where warping frame t+1 by the camera
+    /// motion instead of the optical flow adds at most this share of the error that
+    /// the displacement between the two would cause on its texture (summed squared luma
     /// differences; see [`crate::refine::photometric`])...
     pub photometric_share: f64,
-    /// ...and that cost is at least this many times the noise of the region's pixels.
+    /// ...and that error is at least this many times the noise of the region's pixels.
     pub photometric_snr: f64,
 }
 

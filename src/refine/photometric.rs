@@ -67,17 +67,17 @@ const NOISE_STEP: usize = 4;
 /// ([`warp_evidence`]).
 #[derive(Clone, Debug)]
 pub struct WarpEvidence {
-    /// Per pixel of frame t (on every other pixel of every other row): `[e_flow, e_ego,
-    /// p]`, the squared luma differences
+    /// Per pixel of frame t: `[e_flow, e_ego, p]`, the squared luma differences
     /// `(I₁(x + F(x)) − I₀(x))²` under the optical flow and under the ego-motion flow,
     /// and `p = min(|∇I₀|² |F − ego|² / 2, 2 var)`, the error the displacement between
     /// the two would cause on average over its directions if it were real (at most twice
-    /// the texture's variance `var` over 9 × 9, the cost of any misalignment larger than
-    /// its grain; sampled on every other pixel), grey levels². NaN where
-    /// not asked for, or where either target is unknown or outside frame t+1.
+    /// the texture's variance `var` over 9 × 9: no misalignment larger than the texture's
+    /// grain costs more), grey levels². Only on every other pixel of every other row;
+    /// NaN elsewhere, where not asked for, and where either target is unknown or outside
+    /// frame t+1.
     pub errors: Vec<[f32; 3]>,
-    /// The pair's brightness-constancy noise σ², grey levels²: the robust spread of
-    /// `e_flow` over every other pixel of every other row whose flow is usable.
+    /// The pair's brightness-constancy noise σ², grey levels²: the robust spread of the
+    /// flow's warp error over the usable pixels (every fourth of every fourth row).
     pub noise_grey2: f32,
 }
 
