@@ -32,6 +32,8 @@ const BATCH_FLUSH_BYTES: u64 = 128 * 1024;
 
 /// How long `finish` waits for a viewer to take the last data.
 const GRPC_FLUSH_TIMEOUT: Duration = Duration::from_secs(60);
+/// ...and then for the connection to close.
+const GRPC_CLOSE_GRACE: Duration = Duration::from_secs(2);
 
 /// One pair's results, borrowed from wherever they live (`process`, `live`, `view`).
 pub struct PairView<'a> {
@@ -553,18 +555,47 @@ impl Recorder {
     /// the file (with its footer) and renames PATH.partial to PATH.
     pub fn finish(self) -> Result<(), VizError> {
         let Recorder { rec, sink, .. } = self;
-        let flushed = match &sink {
-            Sink::File { .. } => rec.flush_blocking(),
-            Sink::Viewer { .. } => rec.flush_with_timeout(GRPC_FLUSH_TIMEOUT),
-        };
-        // Drops the sink: a file sink writes its footer and closes the file.
-        rec.disconnect();
-        drop(rec);
         let finish_err = |detail: String| VizError::Finish {
             sink: sink.describe(),
             detail,
         };
-        flushed.map_err(|e| finish_err(e.to_string()))?;
+        let flushed = match &sink {
+            Sink::File { .. } => {
+                let flushed = rec.flush_blocking();
+                // Drops the sink: the file sink writes its footer and closes the file.
+                rec.disconnect();
+                drop(rec);
+                flushed.map_err(|e| e.to_string())
+            }
+            Sink::Viewer { .. } => {
+                // A viewer that never answers (a closed port, a viewer gone) must not hold
+                // the run: the SDK's flush gives up after its timeout, but dropping its
+                // gRPC sink then waits for the connection for good. So the flush and the
+                // drop run on their own thread, and the run waits for them only so long;
+                // the process's exit ends that thread.
+                let (done, result) = std::sync::mpsc::channel();
+                let spawned = std::thread::Builder::new()
+                    .name("rerun-finish".into())
+                    .spawn(move || {
+                        let flushed = rec.flush_with_timeout(GRPC_FLUSH_TIMEOUT);
+                        rec.disconnect();
+                        drop(rec);
+                        let _ = done.send(flushed.map_err(|e| e.to_string()));
+                    });
+                match spawned {
+                    Err(e) => Err(format!("starting its thread: {e}")),
+                    Ok(_) => result
+                        .recv_timeout(GRPC_FLUSH_TIMEOUT + GRPC_CLOSE_GRACE)
+                        .unwrap_or_else(|_| {
+                            Err(format!(
+                                "the viewer did not take the recording within {} s; is it running there?",
+                                (GRPC_FLUSH_TIMEOUT + GRPC_CLOSE_GRACE).as_secs()
+                            ))
+                        }),
+                }
+            }
+        };
+        flushed.map_err(finish_err)?;
         if let Sink::File { partial, path } = &sink {
             // A recording the run replaces is removed first: renaming over an existing file
             // makes ext4 (auto_da_alloc) write the whole new file out before the rename
@@ -585,6 +616,17 @@ impl Recorder {
     /// Gives up on the recording: for `--rrd`, the partial file is removed.
     pub fn abandon(self) {
         let Recorder { rec, sink, .. } = self;
+        if let Sink::Viewer { .. } = sink {
+            // Closing a gRPC sink waits for its connection, which a viewer that never
+            // answers never gives: the thread is left to the process's exit.
+            let _ = std::thread::Builder::new()
+                .name("rerun-abandon".into())
+                .spawn(move || {
+                    rec.disconnect();
+                    drop(rec);
+                });
+            return;
+        }
         rec.disconnect();
         drop(rec);
         if let Sink::File { partial, .. } = sink {
