@@ -534,7 +534,9 @@ fn a_run_waiting_forever_ends_on_a_signal() {
 
 /// The watchdog: with a stall timeout far below a pair's work, the stage busy at the
 /// watcher's look is named with its pair and the run ends within 2 s, exit 3 with a valid
-/// output (in-process layouts); a stage process reports it itself and the run ends.
+/// output (in-process layouts); a stage process reports it itself and the run ends. On a
+/// loaded machine the log reader can be the one caught busy first: it is named the same
+/// way.
 #[test]
 fn the_watchdog_names_a_stage_busy_past_the_stall_timeout() {
     let _serial = serial();
@@ -567,7 +569,8 @@ fn the_watchdog_names_a_stage_busy_past_the_stall_timeout() {
         );
         assert!(ended.secs <= 2.0, "{layout:?}: {:.2} s", ended.secs);
         assert!(
-            ended.stderr.contains("stage made no progress for")
+            (ended.stderr.contains("stage made no progress for")
+                || ended.stderr.contains("log reader made no progress for"))
                 && ended.stderr.contains("on the pair of frame")
                 && ended.stderr.contains("--stall-timeout-s"),
             "{layout:?}: {}",
