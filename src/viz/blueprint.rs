@@ -7,19 +7,18 @@
 //! Views that have no data (e.g. colour in `view` without `--input`) simply stay empty.
 //! The 3D view's eye starts behind and above the first camera ([`send_default_blueprint`]).
 
-use rerun::blueprint::{
+use re_sdk_types::blueprint::archetypes::{EyeControls3D, ViewBlueprint};
+
+use super::paths;
+use super::rr::blueprint::components::{PlayState, ViewClass};
+use super::rr::blueprint::BlueprintActivation;
+use super::rr::blueprint::{
     Blueprint, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView, Tabs, TimePanel,
     TimeSeriesView, Vertical,
 };
-
-use rerun::blueprint::components::{PlayState, ViewClass};
-use rerun::blueprint::BlueprintActivation;
-use rerun::external::re_log_types::BlueprintActivationCommand;
-use rerun::external::re_sdk_types::blueprint::archetypes::{EyeControls3D, ViewBlueprint};
-use rerun::log::{Chunk, LogMsg};
-use rerun::{RecordingStream, RecordingStreamBuilder, RecordingStreamResult};
-
-use super::paths;
+use super::rr::external::re_log_types::BlueprintActivationCommand;
+use super::rr::log::{Chunk, LogMsg};
+use super::rr::{RecordingStream, RecordingStreamBuilder, RecordingStreamResult};
 
 /// Where the 3D view's eye starts, metres in the world (frame 0's camera: x right, y down,
 /// z forward): 1.6 m above and 3.2 m behind the first camera, looking at a point 2 m

@@ -34,6 +34,7 @@ pub mod cloud;
 pub mod images;
 pub mod paths;
 pub mod recorder;
+mod rr;
 pub mod trajectory;
 
 use std::path::PathBuf;
@@ -133,6 +134,6 @@ mod tests {
     #[test]
     fn the_default_connect_url_is_the_sdks() {
         // `--connect` without a value must reach a viewer started with plain `rerun`.
-        assert_eq!(DEFAULT_CONNECT_URL, rerun::DEFAULT_CONNECT_URL);
+        assert_eq!(DEFAULT_CONNECT_URL, rr::DEFAULT_CONNECT_URL);
     }
 }

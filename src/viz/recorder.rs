@@ -1,4 +1,4 @@
-//! The recorder: one `rerun::RecordingStream` to a file, a running viewer or a spawned
+//! The recorder: one Rerun `RecordingStream` to a file, a running viewer or a spawned
 //! one, and the mapping of a pair's results (or a `synth` frame) onto the entity tree of
 //! `viz/mod.rs`. The only I/O of `viz/`: the SDK's sink, and the rename that completes
 //! an `.rrd`.
@@ -7,7 +7,7 @@ use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use rerun::{RecordingStream, RecordingStreamBuilder};
+use super::rr::{self, RecordingStream, RecordingStreamBuilder};
 
 use super::blueprint::send_default_blueprint;
 use super::cloud::{back_project, scene_flow_arrows};
@@ -157,7 +157,7 @@ pub struct Recorder {
     pinhole: Option<(Intrinsics, (usize, usize))>,
 }
 
-fn log_err(entity: &str) -> impl FnOnce(rerun::RecordingStreamError) -> VizError + '_ {
+fn log_err(entity: &str) -> impl FnOnce(rr::RecordingStreamError) -> VizError + '_ {
     move |e| VizError::Log {
         entity: entity.to_string(),
         detail: e.to_string(),
@@ -175,9 +175,9 @@ impl Recorder {
     /// The recording the flags ask for, or `None` when none of --rrd, --connect, --spawn
     /// was given. Sends the annotation context, the world's axes and the blueprint.
     pub fn open(args: &VizOptions, app_id: &'static str) -> Result<Option<Recorder>, VizError> {
-        let batching = rerun::log::ChunkBatcherConfig {
+        let batching = rr::log::ChunkBatcherConfig {
             flush_num_bytes: BATCH_FLUSH_BYTES,
-            ..rerun::log::ChunkBatcherConfig::DEFAULT
+            ..rr::log::ChunkBatcherConfig::DEFAULT
         };
         // The SDK's environment variables (RERUN_FLUSH_*) still take precedence.
         let batching = batching.apply_env().map_err(|e| VizError::Sink {
@@ -247,12 +247,12 @@ impl Recorder {
     fn log_static_context(&self, app_id: &'static str) -> Result<(), VizError> {
         send_default_blueprint(&self.rec, app_id).map_err(log_err("blueprint"))?;
         let classes = RIGIDITY_CLASSES
-            .map(|(id, label, [r, g, b])| (u16::from(id), label, rerun::Rgba32::from_rgb(r, g, b)));
+            .map(|(id, label, [r, g, b])| (u16::from(id), label, rr::Rgba32::from_rgb(r, g, b)));
         self.rec
-            .log_static(paths::WORLD, &rerun::AnnotationContext::new(classes))
+            .log_static(paths::WORLD, &rr::AnnotationContext::new(classes))
             .map_err(log_err(paths::WORLD))?;
         self.rec
-            .log_static(paths::WORLD, &rerun::ViewCoordinates::RDF())
+            .log_static(paths::WORLD, &rr::ViewCoordinates::RDF())
             .map_err(log_err(paths::WORLD))
     }
 
@@ -275,7 +275,7 @@ impl Recorder {
     pub fn log_scalar(&self, name: &str, value: f64) -> Result<(), VizError> {
         let entity = paths::stat(name);
         self.rec
-            .log(entity.as_str(), &rerun::Scalars::single(value))
+            .log(entity.as_str(), &rr::Scalars::single(value))
             .map_err(log_err(&entity))
     }
 
@@ -314,7 +314,7 @@ impl Recorder {
             self.rec
                 .log(
                     entity,
-                    &rerun::Arrows3D::from_vectors(arrows.vectors)
+                    &rr::Arrows3D::from_vectors(arrows.vectors)
                         .with_origins(arrows.origins)
                         .with_class_ids([u16::from(images::MOVING_CLASS)]),
                 )
@@ -344,7 +344,7 @@ impl Recorder {
         for (stage, ms) in stages {
             let entity = paths::stage_ms(stage);
             self.rec
-                .log(entity.as_str(), &rerun::Scalars::single(*ms))
+                .log(entity.as_str(), &rr::Scalars::single(*ms))
                 .map_err(log_err(&entity))?;
         }
         Ok(())
@@ -407,7 +407,7 @@ impl Recorder {
                 self.rec
                     .log(
                         entity,
-                        &rerun::Image::from_l8(small.data, dims(small.width, small.height)),
+                        &rr::Image::from_l8(small.data, dims(small.width, small.height)),
                     )
                     .map_err(log_err(entity))?;
             }
@@ -426,9 +426,9 @@ impl Recorder {
         self.rec
             .log(
                 entity,
-                &rerun::Transform3D::from_translation_rotation(
+                &rr::Transform3D::from_translation_rotation(
                     position,
-                    rerun::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32]),
+                    rr::Quaternion::from_xyzw([q.x as f32, q.y as f32, q.z as f32, q.w as f32]),
                 ),
             )
             .map_err(log_err(entity))?;
@@ -447,13 +447,9 @@ impl Recorder {
         self.rec
             .log(
                 entity,
-                &rerun::LineStrips3D::new([self.trajectory_positions.iter().copied()]).with_colors(
-                    [rerun::Color::from_rgb(
-                        TRAJECTORY_RGB[0],
-                        TRAJECTORY_RGB[1],
-                        TRAJECTORY_RGB[2],
-                    )],
-                ),
+                &rr::LineStrips3D::new([self.trajectory_positions.iter().copied()]).with_colors([
+                    rr::Color::from_rgb(TRAJECTORY_RGB[0], TRAJECTORY_RGB[1], TRAJECTORY_RGB[2]),
+                ]),
             )
             .map_err(log_err(entity))
     }
@@ -482,11 +478,11 @@ impl Recorder {
         self.rec
             .log(
                 entity,
-                &rerun::DepthImage::from_data_type_and_bytes(
+                &rr::DepthImage::from_data_type_and_bytes(
                     // One copy, straight from the frame at full size.
                     bytemuck::cast_slice::<f32, u8>(&depth.data).to_vec(),
                     dims(depth.width, depth.height),
-                    rerun::ChannelDatatype::F32,
+                    rr::ChannelDatatype::F32,
                 )
                 .with_meter(1.0),
             )
@@ -498,7 +494,7 @@ impl Recorder {
         self.rec
             .log(
                 entity,
-                &rerun::Points3D::new(points.positions.iter().copied())
+                &rr::Points3D::new(points.positions.iter().copied())
                     .with_class_ids(points.class_ids.iter().copied()),
             )
             .map_err(log_err(entity))
@@ -506,12 +502,12 @@ impl Recorder {
 
     fn log_rigidity(&self, entity: &str, mask: &Mask) -> Result<(), VizError> {
         let classes = images::rigidity_classes(&images::subsample(mask, self.scale));
-        let format = rerun::components::ImageFormat::segmentation(
+        let format = rr::components::ImageFormat::segmentation(
             dims(classes.width, classes.height),
-            rerun::ChannelDatatype::U8,
+            rr::ChannelDatatype::U8,
         );
         self.rec
-            .log(entity, &rerun::SegmentationImage::new(classes.data, format))
+            .log(entity, &rr::SegmentationImage::new(classes.data, format))
             .map_err(log_err(entity))
     }
 
@@ -527,8 +523,8 @@ impl Recorder {
                 })?;
                 self.rec.log(
                     entity,
-                    &rerun::EncodedImage::from_file_contents(bytes)
-                        .with_media_type(rerun::MediaType::jpeg()),
+                    &rr::EncodedImage::from_file_contents(bytes)
+                        .with_media_type(rr::MediaType::jpeg()),
                 )
             }
             None => {
@@ -537,7 +533,7 @@ impl Recorder {
                     Cow::Owned(img) => images::into_rgb_bytes(img),
                     Cow::Borrowed(img) => images::rgb_bytes(img),
                 };
-                self.rec.log(entity, &rerun::Image::from_rgb24(bytes, size))
+                self.rec.log(entity, &rr::Image::from_rgb24(bytes, size))
             }
         }
         .map_err(log_err(entity))
@@ -604,15 +600,11 @@ fn dims(width: usize, height: usize) -> [u32; 2] {
 /// Rerun's pinhole of intrinsics `k` (pixel centres at integer coordinates, as
 /// `crate::camera` has them) for a `size` image: Rerun puts pixel centres at +0.5, so the
 /// principal point moves by half a pixel. Camera axes RDF (the optical frame).
-pub fn pinhole(
-    k: &Intrinsics,
-    size: (usize, usize),
-    image_plane_distance_m: f32,
-) -> rerun::Pinhole {
+pub fn pinhole(k: &Intrinsics, size: (usize, usize), image_plane_distance_m: f32) -> rr::Pinhole {
     let [fx, fy, cx, cy] = pinhole_matrix_entries(k);
-    rerun::Pinhole::new([[fx, 0.0, 0.0], [0.0, fy, 0.0], [cx, cy, 1.0]])
+    rr::Pinhole::new([[fx, 0.0, 0.0], [0.0, fy, 0.0], [cx, cy, 1.0]])
         .with_resolution([size.0 as f32, size.1 as f32])
-        .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
+        .with_camera_xyz(rr::components::ViewCoordinates::RDF)
         .with_image_plane_distance(image_plane_distance_m)
 }
 
