@@ -251,7 +251,7 @@ class Cluster:
         """``ray.nodes()`` entries that are alive, asked in a fresh driver process."""
         code = (
             "import json, ray; ray.init(address=%r, logging_level='ERROR');"
-            "print(json.dumps([{'id': n['NodeID'], 'port': n['NodeManagerPort']} "
+            "print('NODES', json.dumps([{'id': n['NodeID'], 'port': n['NodeManagerPort']} "
             "for n in ray.nodes() if n['Alive']]))" % self.address
         )
         r = subprocess.run(
@@ -261,7 +261,12 @@ class Cluster:
             raise RuntimeError(r.stderr[-2000:])
         import json
 
-        return json.loads(r.stdout.strip().splitlines()[-1])
+        # Ray's own messages share the driver's stdout (a node with lagging heartbeats
+        # is reported there, after the list): the list is the line marked NODES.
+        lines = [l for l in r.stdout.splitlines() if l.startswith("NODES ")]
+        if not lines:
+            raise RuntimeError("no node list in the driver's output:\n" + r.stdout[-2000:])
+        return json.loads(lines[-1][len("NODES ") :])
 
     def wait_nodes(self, n: int, timeout: float = 60) -> None:
         """Waits until ``n`` nodes are alive."""
