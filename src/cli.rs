@@ -80,6 +80,11 @@ pub enum Command {
     Synth(SynthArgs),
     /// Turn a rigidflow output log (and its input) into a Rerun recording.
     View(ViewArgs),
+    /// Time the whole tool as a user runs it: `process` on synth logs at several sizes
+    /// and thread counts, and `live` at 15 and 30 fps; prints Markdown tables of the
+    /// medians (pairs/s, CPU a pair, each stage's busy time, live latency), optionally
+    /// against another binary.
+    Bench(BenchArgs),
 }
 
 /// Why a command line does not parse (clap's error: its message and exit code).
@@ -1239,6 +1244,75 @@ impl PipelineArgs {
             a.extend(["--point-stride".into(), n.to_string()]);
         }
         a
+    }
+}
+
+/// Arguments of `rigidflow bench`.
+#[derive(Debug, Args)]
+#[command(
+    after_help = "The tables are Markdown, on stdout; progress and the children's \
+failures on stderr. Every figure is a whole process as a user runs it: `process LOG -o OUT \
+--threads N` and `live --from LOG --realtime -o OUT` on synth logs this binary renders. \
+Compare figures only between runs of the same bench (or the same hour) on the same \
+machine: use --compare to time an older binary interleaved with this one."
+)]
+pub struct BenchArgs {
+    /// Image sizes of the `process` runs, WxH, comma-separated.
+    #[arg(long, value_name = "WxH,...", value_delimiter = ',', value_parser = parse_size,
+          default_value = "320x240,640x480,1280x720")]
+    pub sizes: Vec<(usize, usize)>,
+    /// `--threads` counts of the `process` runs, comma-separated.
+    #[arg(
+        long,
+        value_name = "N,...",
+        value_delimiter = ',',
+        default_value = "2,1"
+    )]
+    pub threads: Vec<usize>,
+    /// Rates of the `live` runs, frames a second, comma-separated.
+    #[arg(
+        long,
+        value_name = "FPS,...",
+        value_delimiter = ',',
+        default_value = "15,30"
+    )]
+    pub live_fps: Vec<f64>,
+    /// No `live` runs (only `process`).
+    #[arg(long)]
+    pub no_live: bool,
+    /// Image size of the `live` runs.
+    #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "640x480")]
+    pub live_size: (usize, usize),
+    /// Pairs a log (it has one frame more).
+    #[arg(long, default_value_t = 30)]
+    pub pairs: usize,
+    /// Runs of each setting; the tables give the medians.
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Scene preset of the synth logs.
+    #[arg(long, value_enum, default_value_t = PresetArg::High)]
+    pub preset: PresetArg,
+    /// Seed of the synth logs.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Another rigidflow binary to time the same way, run by run after this one; the
+    /// table adds its wall time over this one's.
+    #[arg(long, value_name = "BINARY")]
+    pub compare: Option<PathBuf>,
+    /// Keep the logs here (and reuse them on the next bench) instead of a temporary
+    /// folder removed at the end.
+    #[arg(long, value_name = "DIR")]
+    pub work_dir: Option<PathBuf>,
+}
+
+impl BenchArgs {
+    /// The preset's name on the command line.
+    pub fn preset_name(&self) -> &'static str {
+        match self.preset {
+            PresetArg::Low => "low",
+            PresetArg::Mid => "mid",
+            PresetArg::High => "high",
+        }
     }
 }
 

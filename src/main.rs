@@ -48,6 +48,7 @@ fn main() -> ExitCode {
         Some(Command::Train(args)) => commands::train::run(args),
         Some(Command::Adapt(args)) => commands::adapt::run(args),
         Some(Command::View(args)) => commands::view::run(args),
+        Some(Command::Bench(args)) => commands::bench::run(args),
         None => commands::sample::run(),
     };
     match result {

@@ -6,7 +6,7 @@
 //! examples/live_publisher.rs). Results go out on `rigidflow/<RUN_ID>/pairs/pair` for
 //! other processes (examples/live_subscriber.rs) and, with `-o`, into an MCAP. The
 //! per-pair end-to-end latency (frame t+1 available → pair result out) is reported as
-//! p50/p99 at the end; it is wall-clock, so it goes to stderr only.
+//! p50/p99 on stdout at the end; it is wall-clock, so it is printed, never recorded.
 
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;

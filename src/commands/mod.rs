@@ -1,6 +1,7 @@
 //! One module per command; each returns what happened so `main` can choose the exit code.
 
 pub mod adapt;
+pub mod bench;
 pub mod eval;
 pub mod flow;
 pub mod import;
