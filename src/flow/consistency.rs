@@ -46,15 +46,21 @@ pub fn sample_flow_bilinear(flow: &FlowField, x: f32, y: f32) -> Option<[f32; 2]
 /// [`OCCLUDED`] where the round trip misses by more than `threshold_px`, where the
 /// forward flow leaves the image, or where either flow is not finite; 0 elsewhere.
 pub fn occlusion_mask(forward: &FlowField, backward: &FlowField, threshold_px: f32) -> Mask {
-    let round_trip = round_trip_error_px(forward, backward);
+    occlusion_from_round_trip(&round_trip_error_px(forward, backward), threshold_px)
+}
+
+/// [`occlusion_mask`] from the round trips [`round_trip_error_px`] measured: for a
+/// caller that needs both (the pose stage: its refinements' occlusion and the flow's own
+/// error).
+pub fn occlusion_from_round_trip(round_trip: &Plane<f32>, threshold_px: f32) -> Mask {
     let data = round_trip
         .data
         .iter()
         .map(|&e| if e <= threshold_px { 0 } else { OCCLUDED })
         .collect();
     Mask {
-        width: forward.width,
-        height: forward.height,
+        width: round_trip.width,
+        height: round_trip.height,
         data,
     }
 }

@@ -97,7 +97,12 @@ pub fn flow_uncertainty(
     backward: &FlowField,
     cfg: &ExplainConfig,
 ) -> FlowUncertainty {
-    let round_trip = round_trip_error_px(forward, backward);
+    uncertainty_from_round_trip(round_trip_error_px(forward, backward), cfg)
+}
+
+/// [`flow_uncertainty`] from the round trips [`round_trip_error_px`] measured on the
+/// same flows.
+pub fn uncertainty_from_round_trip(round_trip: Plane<f32>, cfg: &ExplainConfig) -> FlowUncertainty {
     let mut consistent: Vec<f32> = round_trip
         .data
         .iter()

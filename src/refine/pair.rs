@@ -11,7 +11,7 @@
 //! moving regions that the final motion explains are static.
 
 use crate::camera::Se3;
-use crate::flow::consistency::occlusion_mask;
+use crate::flow::consistency::{occlusion_from_round_trip, occlusion_mask, round_trip_error_px};
 use crate::frame::{FlowField, Mask, RgbdFrame};
 use crate::motion::{self, MotionFields};
 use crate::refine::depth_guide::{DepthGuide, DepthGuideConfig};
@@ -212,12 +212,17 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     if cfg.method == PoseMethod::Rtn {
         return network_pair(cfg, inputs, depth_guide.as_mut());
     }
+    // The flows' round trip, measured once: the forward-backward occlusion of every
+    // refinement and of the scene flow, and the flow's own error for the checks.
+    let round_trip = round_trip_error_px(inputs.forward_flow, inputs.backward_flow);
+    let occlusion = occlusion_from_round_trip(&round_trip, cfg.refine.consistency_threshold_px);
     let mut refine_input = RefineInput::new(
         f0.intrinsics,
         &f0.depth_m,
         inputs.forward_flow,
         inputs.backward_flow,
     );
+    refine_input.occlusion = Some(&occlusion);
     refine_input.depth1_m = Some(&inputs.frame1.depth_m);
     refine_input.rigidity0 = inputs.rigidity0;
     refine_input.rigidity1 = inputs.rigidity1;
@@ -242,11 +247,9 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     }
     // The flow's own error, for the calibrated tests (the RTN path with the check on).
     let uncertainty = match (inputs.rigidity0, cfg.verify, cfg.method) {
-        (Some(_), Some(verify), PoseMethod::Refine) => Some(explained::flow_uncertainty(
-            inputs.forward_flow,
-            inputs.backward_flow,
-            &verify.explain,
-        )),
+        (Some(_), Some(verify), PoseMethod::Refine) => Some(
+            explained::uncertainty_from_round_trip(round_trip, &verify.explain),
+        ),
         _ => None,
     };
     // The network's mask helps the pose only where its static pixels are the scene's:
@@ -434,7 +437,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     let motion = compose(
         inputs,
         &cam1_from_cam0,
-        result.as_ref().ok().map(|r| &r.occlusion),
+        Some(&occlusion),
         cfg.refine.consistency_threshold_px,
     )?;
     // The output mask: the check once more, stricter, against the final motion, from the
