@@ -233,7 +233,20 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             refine::refine_camera_motion(&cfg.refine, input, &inputs.init)
         }
     };
-    let mut result = run(&refine_input);
+    // The refinement on every pixel, which the check below compares the masked one with
+    // (same flows, same occlusion, same start), runs beside it: it does not depend on
+    // it, and where the mask leaves too few static points it is that refinement's retry.
+    let mut all_pixel_input = refine_input;
+    all_pixel_input.rigidity0 = None;
+    all_pixel_input.rigidity1 = None;
+    let compares =
+        cfg.method == PoseMethod::Refine && inputs.rigidity0.is_some() && cfg.verify.is_some();
+    let (mut result, mut all_pixel) = if compares {
+        let (masked, every_pixel) = rayon::join(|| run(&refine_input), || run(&all_pixel_input));
+        (masked, Some(every_pixel))
+    } else {
+        (run(&refine_input), None)
+    };
     let mut rigidity_dropped = None;
     if let (Err(refine::RefineError::TooFewPoints { found, .. }), Some(_)) =
         (&result, inputs.rigidity0)
@@ -241,9 +254,11 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         // The rigidity left too few static points (a mask that calls nearly everything
         // moving): refine without it rather than keep the initial pose, and say so.
         rigidity_dropped = Some(*found);
-        refine_input.rigidity0 = None;
-        refine_input.rigidity1 = None;
-        result = run(&refine_input);
+        refine_input = all_pixel_input;
+        result = match all_pixel.take() {
+            Some(every_pixel) => every_pixel,
+            None => run(&refine_input),
+        };
     }
     // The flow's own error, for the calibrated tests (the RTN path with the check on).
     let uncertainty = match (inputs.rigidity0, cfg.verify, cfg.method) {
@@ -269,12 +284,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         cfg.verify,
         rigidity_dropped,
     ) {
-        let mut all_pixels = refine_input;
-        all_pixels.rigidity0 = None;
-        all_pixels.rigidity1 = None;
-        // Same flows, same forward-backward occlusion.
-        all_pixels.occlusion = Some(&first.occlusion);
-        if let Ok(alt) = refine::refine_camera_motion(&cfg.refine, &all_pixels, &inputs.init) {
+        if let Some(Ok(alt)) = all_pixel.take() {
             let comparison = unc.compare_motions(
                 &f0.intrinsics,
                 &f0.depth_m,
