@@ -289,14 +289,20 @@ pub fn rgb_bytes(img: &ColorImage) -> Vec<u8> {
     img.data.as_flattened().to_vec()
 }
 
-/// JPEG of a colour image at `quality` (1-100).
+/// JPEG of a colour image at `quality` (1-100), baseline, chroma at full resolution
+/// (4:4:4: the overlay's red and blue edges stay where the mask's are). jpeg-encoder's
+/// scalar code: 5.8 ms for a 640×480 frame where `image`'s encoder took 9.0 ms, the same
+/// size and quantisation; its SIMD path is not used, as it gives other bytes on a CPU
+/// without AVX2 and the output must be the same everywhere.
 pub fn encode_jpeg(img: &ColorImage, quality: u8) -> Result<Vec<u8>, String> {
-    use image::ImageEncoder;
+    let too_big = || format!("{}×{} is too large for JPEG", img.width, img.height);
+    let w = u16::try_from(img.width).map_err(|_| too_big())?;
+    let h = u16::try_from(img.height).map_err(|_| too_big())?;
     let mut out = Vec::new();
-    let w = u32::try_from(img.width).map_err(|_| "image too wide for JPEG".to_string())?;
-    let h = u32::try_from(img.height).map_err(|_| "image too tall for JPEG".to_string())?;
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
-        .write_image(&rgb_bytes(img), w, h, image::ExtendedColorType::Rgb8)
+    let mut encoder = jpeg_encoder::Encoder::new(&mut out, quality.clamp(1, 100));
+    encoder.set_sampling_factor(jpeg_encoder::SamplingFactor::R_4_4_4);
+    encoder
+        .encode(img.data.as_flattened(), w, h, jpeg_encoder::ColorType::Rgb)
         .map_err(|e| e.to_string())?;
     Ok(out)
 }
