@@ -462,52 +462,64 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         (Some(_), None, Some(_), Ok(_)) => Some(std::borrow::Cow::Owned(all_rigid_like(f0))),
         _ => None,
     };
-    // The final motion's own fit on the checked mask sets the floor of the output's
-    // calibrated test (see `refine::explained`).
-    let fitted = uncertainty.as_ref().map(|u| {
-        with_model_floor(
-            u,
-            inputs.forward_flow,
-            &motion.ego_motion_flow,
-            checked.as_ref(),
-        )
-    });
-    let mut rigidity = match (check_from, cfg.verify, output_mask0) {
-        (Some(start), Some(verify), _) => verify_rigidity(
-            &start,
-            inputs.forward_flow,
-            &motion.ego_motion_flow,
-            &CheckThresholds {
-                rigid_below_px: verify.output_rigid_below_px,
-                moving_above_px: verify.moving_above_px,
-                // The calibrated decision follows the snap, region by region.
-                uncertainty: None,
-            },
-            result.as_ref().ok().map(|r| &r.occlusion),
-        ),
-        (_, _, Some(mask0)) => mask0.clone(),
-        (_, _, None) => all_rigid_like(f0),
-    };
-    // The output is binary: the check set what the geometry decides, the rest is the
-    // network's graded call, thresholded where it is calibrated.
-    binarize(&mut rigidity, cfg.output_rigid_from);
-    // Its boundaries, blurred at the network's resolution, moved to the depth edges.
-    if let (Some(guide), Some(_)) = (depth_guide.as_mut(), output_mask0) {
-        rigidity = snap(guide, &rigidity)?;
-    }
+    // Two independent parts, side by side: the output mask (the check once more, then
+    // the snap to the depth edges), and what the calibrated decision judges it by (the
+    // final motion's fit and its verdict on every pixel).
+    let (rigidity, judged) = rayon::join(
+        || -> Result<Mask, PairError> {
+            let mut rigidity = match (check_from, cfg.verify, output_mask0) {
+                (Some(start), Some(verify), _) => verify_rigidity(
+                    &start,
+                    inputs.forward_flow,
+                    &motion.ego_motion_flow,
+                    &CheckThresholds {
+                        rigid_below_px: verify.output_rigid_below_px,
+                        moving_above_px: verify.moving_above_px,
+                        // The calibrated decision follows the snap, region by region.
+                        uncertainty: None,
+                    },
+                    result.as_ref().ok().map(|r| &r.occlusion),
+                ),
+                (_, _, Some(mask0)) => mask0.clone(),
+                (_, _, None) => all_rigid_like(f0),
+            };
+            // The output is binary: the check set what the geometry decides, the rest is
+            // the network's graded call, thresholded where it is calibrated.
+            binarize(&mut rigidity, cfg.output_rigid_from);
+            // Its boundaries, blurred at the network's resolution, moved to the depth
+            // edges.
+            if let (Some(guide), Some(_)) = (depth_guide.as_mut(), output_mask0) {
+                rigidity = snap(guide, &rigidity)?;
+            }
+            Ok(rigidity)
+        },
+        || {
+            let (u, verify) = (uncertainty.as_ref()?, cfg.verify?);
+            // The final motion's own fit on the checked mask sets the floor of the
+            // output's calibrated test (see `refine::explained`).
+            let fitted = with_model_floor(
+                u,
+                inputs.forward_flow,
+                &motion.ego_motion_flow,
+                checked.as_ref(),
+            );
+            let residuals = explained::motion_residuals_px(
+                &f0.intrinsics,
+                &f0.depth_m,
+                inputs.forward_flow,
+                &motion.ego_motion_flow,
+                &cam1_from_cam0,
+                verify.explain.nearest_depth_m,
+            );
+            let verdicts = fitted.verdicts(&residuals);
+            Some((fitted, verify, verdicts))
+        },
+    );
+    let mut rigidity = rigidity?;
     // Last, the calibrated decision: what the final motion explains within the flow's
     // error, or lines up in the images where the flow is wrong, is not moving, whatever
     // the network and the snap said.
-    if let (Some(u), Some(verify)) = (&fitted, cfg.verify) {
-        let residuals = explained::motion_residuals_px(
-            &f0.intrinsics,
-            &f0.depth_m,
-            inputs.forward_flow,
-            &motion.ego_motion_flow,
-            &cam1_from_cam0,
-            verify.explain.nearest_depth_m,
-        );
-        let verdicts = u.verdicts(&residuals);
+    if let Some((u, verify, verdicts)) = &judged {
         let moving = |i: usize| rigidity.data.get(i).is_some_and(|&v| !refine::is_rigid(v));
         let usable = |i: usize| u.round_trip_px.data.get(i).is_some_and(|e| e.is_finite());
         let images = photometric::warp_evidence(
@@ -521,7 +533,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         rigidity = explained::calibrated_rigidity(
             &rigidity,
             &f0.depth_m,
-            &verdicts,
+            verdicts,
             Some(&images),
             &verify.regions,
         );
