@@ -1266,9 +1266,10 @@ pub struct BenchArgs {
         long,
         value_name = "N,...",
         value_delimiter = ',',
-        default_value = "2,1"
+        default_value = "2,1",
+        value_parser = clap::value_parser!(u16).range(1..=1024)
     )]
-    pub threads: Vec<usize>,
+    pub threads: Vec<u16>,
     /// Rates of the `live` runs, frames a second, comma-separated.
     #[arg(
         long,
@@ -1284,11 +1285,11 @@ pub struct BenchArgs {
     #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "640x480")]
     pub live_size: (usize, usize),
     /// Pairs a log (it has one frame more).
-    #[arg(long, default_value_t = 30)]
-    pub pairs: usize,
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub pairs: u32,
     /// Runs of each setting; the tables give the medians.
-    #[arg(long, default_value_t = 3)]
-    pub runs: usize,
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub runs: u32,
     /// Scene preset of the synth logs.
     #[arg(long, value_enum, default_value_t = PresetArg::High)]
     pub preset: PresetArg,

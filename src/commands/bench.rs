@@ -51,18 +51,13 @@ struct LiveRun {
 
 /// Runs `bench`.
 pub fn run(args: &BenchArgs) -> anyhow::Result<Outcome> {
-    anyhow::ensure!(args.runs > 0, "--runs needs at least 1");
-    anyhow::ensure!(args.pairs > 0, "--pairs needs at least 1");
-    anyhow::ensure!(
-        args.threads.iter().all(|&t| t > 0),
-        "--threads takes counts of at least 1"
-    );
-    anyhow::ensure!(
-        args.live_fps
-            .iter()
-            .all(|f| f.is_finite() && *f > 0.0 && *f <= 1000.0),
-        "--live-fps takes rates above 0 and at most 1000"
-    );
+    if !args
+        .live_fps
+        .iter()
+        .all(|f| f.is_finite() && *f > 0.0 && *f <= 1000.0)
+    {
+        return Err(Refused("--live-fps takes rates above 0 and at most 1000".into()).into());
+    }
     let this = std::env::current_exe().context("finding this binary")?;
     let mut binaries = vec![Binary {
         label: "this".into(),
@@ -108,12 +103,12 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Outcome> {
         ));
     }
 
-    let settings: Vec<((usize, usize), usize)> = args
+    let settings: Vec<((usize, usize), u16)> = args
         .sizes
         .iter()
         .flat_map(|&size| args.threads.iter().map(move |&t| (size, t)))
         .collect();
-    let total = args.runs * binaries.len() * (settings.len() + live_logs.len());
+    let total = args.runs as usize * binaries.len() * (settings.len() + live_logs.len());
     let bar = super::progress_bar(total as u64, "bench");
     let mut offline = vec![vec![Vec::<ProcessRun>::new(); settings.len()]; binaries.len()];
     let mut live = vec![vec![Vec::<LiveRun>::new(); live_logs.len()]; binaries.len()];
@@ -250,12 +245,7 @@ fn run_child(cmd: &mut Command, what: &str) -> anyhow::Result<String> {
 }
 
 /// One `process LOG -o OUT --threads N` as a user runs it.
-fn time_process(
-    binary: &Path,
-    log: &Path,
-    out: &Path,
-    threads: usize,
-) -> anyhow::Result<ProcessRun> {
+fn time_process(binary: &Path, log: &Path, out: &Path, threads: u16) -> anyhow::Result<ProcessRun> {
     let mut cmd = Command::new(binary);
     cmd.arg("process")
         .arg(log)
@@ -376,7 +366,7 @@ fn fmt_opt(value: Option<f64>, decimals: usize) -> String {
 /// pair, and the ratio of the compared binary's wall time to this one's.
 fn offline_table(
     binaries: &[Binary],
-    settings: &[((usize, usize), usize)],
+    settings: &[((usize, usize), u16)],
     runs: &[Vec<Vec<ProcessRun>>],
 ) -> String {
     let mut s = String::from(
