@@ -115,11 +115,11 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Outcome> {
     let out = work_dir.join("bench-out.mcap");
     for _ in 0..args.runs {
         for (s, ((w, h), threads)) in settings.iter().enumerate() {
-            let log = &logs
+            let log = logs
                 .iter()
                 .find(|(size, _)| *size == (*w, *h))
-                .map(|l| &l.1);
-            let log = log.context("a size without its log")?;
+                .map(|(_, log)| log)
+                .context("a size without its log")?;
             for (b, binary) in binaries.iter().enumerate() {
                 bar.set_message(format!(
                     "{} process {w}×{h} --threads {threads}",
