@@ -81,7 +81,8 @@ pub enum Command {
     /// Turn a rigidflow output log (and its input) into a Rerun recording.
     View(ViewArgs),
     /// Time the whole tool as a user runs it: `process` on synth logs at several sizes
-    /// and thread counts, and `live` at 15 and 30 fps; prints Markdown tables of the
+    /// and thread counts, and `live` at 15 and 30 fps with 1 and 2 pairs in flight;
+    /// prints Markdown tables of the
     /// medians (pairs/s, CPU a pair, each stage's busy time, live latency), optionally
     /// against another binary.
     Bench(BenchArgs),
@@ -1284,6 +1285,16 @@ pub struct BenchArgs {
     /// Image size of the `live` runs.
     #[arg(long, value_name = "WxH", value_parser = parse_size, default_value = "640x480")]
     pub live_size: (usize, usize),
+    /// `--pairs-in-flight` of the `live` runs, comma-separated: 1 (the lowest latency) and
+    /// 2 (the most pairs).
+    #[arg(
+        long,
+        value_name = "N,...",
+        value_delimiter = ',',
+        default_value = "1,2",
+        value_parser = clap::value_parser!(u8).range(1..=2)
+    )]
+    pub live_pairs_in_flight: Vec<u8>,
     /// Pairs a log (it has one frame more).
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub pairs: u32,

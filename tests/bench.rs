@@ -68,15 +68,18 @@ fn bench_prints_a_row_for_every_setting() {
     // This binary against itself: the ratio is 1 for its own rows.
     assert!(offline[..4].iter().all(|r| r[8] == "1.000"), "{offline:?}");
     let live = rows(live);
-    assert_eq!(live.len(), 2, "{}", run.stdout);
+    // 2 binaries × 1 rate × pairs in flight 1 and 2.
+    assert_eq!(live.len(), 4, "{}", run.stdout);
+    let in_flight: Vec<&str> = live.iter().map(|r| r[2].as_str()).collect();
+    assert_eq!(in_flight, ["1", "2", "1", "2"], "{}", run.stdout);
     for row in &live {
         // Each run's count of pairs processed out of the log's 2.
-        for count in row[2].split(", ") {
+        for count in row[3].split(", ") {
             let (done, of) = count.split_once('/').unwrap();
             assert_eq!(of, "2", "{row:?}");
             assert!(done.parse::<usize>().unwrap() <= 2, "{row:?}");
         }
-        let (p50, p99): (f64, f64) = (row[3].parse().unwrap(), row[4].parse().unwrap());
+        let (p50, p99): (f64, f64) = (row[4].parse().unwrap(), row[5].parse().unwrap());
         assert!(p50 > 0.0 && p99 >= p50, "{row:?}");
     }
     // The logs stay in --work-dir: two sizes and the live one.

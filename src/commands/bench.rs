@@ -1,7 +1,7 @@
 //! `rigidflow bench`: the whole-tool figures of docs/benchmarks.md, measured as a user
 //! runs the tool. It renders synth logs (`synth --preset high`), runs `process` on them
-//! at each size and `--threads` count, and `live --from LOG --realtime` at each rate, every
-//! run its own child process, the settings interleaved run by run so that the box's
+//! at each size and `--threads` count, and `live --from LOG --realtime` at each rate and
+//! `--pairs-in-flight` count, every run its own child process, the settings interleaved run by run so that the box's
 //! drift falls on all of them alike; then prints Markdown tables of the medians on
 //! stdout. `--compare OLD` times another binary the same way, interleaved with this
 //! one, and adds the ratios.
@@ -38,6 +38,13 @@ struct ProcessRun {
     cpu_s: Option<f64>,
     /// Busy seconds a stage, in [`STAGES`]' order (`None` where the summary lacks one).
     busy_s: [Option<f64>; 4],
+}
+
+/// A `live` setting: the log's rate and `--pairs-in-flight`.
+#[derive(Clone, Copy, Debug)]
+struct LiveSetting {
+    fps: f64,
+    in_flight: u8,
 }
 
 /// What one `live` run gave.
@@ -94,13 +101,14 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Outcome> {
     for &(w, h) in &args.sizes {
         logs.push(((w, h), synth_log(&this, args, &work_dir, (w, h), 30.0)?));
     }
+    // Each rate's log, then each rate with each count of pairs in flight.
     let mut live_logs = Vec::new();
     let rates: &[f64] = if args.no_live { &[] } else { &args.live_fps };
     for &fps in rates {
-        live_logs.push((
-            fps,
-            synth_log(&this, args, &work_dir, (live_w, live_h), fps)?,
-        ));
+        let log = synth_log(&this, args, &work_dir, (live_w, live_h), fps)?;
+        for &in_flight in &args.live_pairs_in_flight {
+            live_logs.push((LiveSetting { fps, in_flight }, log.clone()));
+        }
     }
 
     let settings: Vec<((usize, usize), u16)> = args
@@ -129,10 +137,13 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Outcome> {
                 bar.inc(1);
             }
         }
-        for (l, (fps, log)) in live_logs.iter().enumerate() {
+        for (l, (setting, log)) in live_logs.iter().enumerate() {
             for (b, binary) in binaries.iter().enumerate() {
-                bar.set_message(format!("{} live {fps} fps", binary.label));
-                live[b][l].push(time_live(&binary.path, log, &out)?);
+                bar.set_message(format!(
+                    "{} live {} fps, {} in flight",
+                    binary.label, setting.fps, setting.in_flight
+                ));
+                live[b][l].push(time_live(&binary.path, log, &out, setting.in_flight)?);
                 bar.inc(1);
             }
         }
@@ -156,8 +167,8 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<Outcome> {
             args.pairs,
             args.runs
         );
-        let rates: Vec<f64> = live_logs.iter().map(|l| l.0).collect();
-        print!("{}", live_table(&binaries, &rates, &live));
+        let settings: Vec<LiveSetting> = live_logs.iter().map(|l| l.0).collect();
+        print!("{}", live_table(&binaries, &settings, &live));
     }
     Ok(Outcome::Complete)
 }
@@ -268,13 +279,14 @@ fn time_process(binary: &Path, log: &Path, out: &Path, threads: u16) -> anyhow::
     Ok(run)
 }
 
-/// One `live --from LOG --realtime -o OUT`.
-fn time_live(binary: &Path, log: &Path, out: &Path) -> anyhow::Result<LiveRun> {
+/// One `live --from LOG --realtime -o OUT --pairs-in-flight N`.
+fn time_live(binary: &Path, log: &Path, out: &Path, in_flight: u8) -> anyhow::Result<LiveRun> {
     let mut cmd = Command::new(binary);
     cmd.args(["live", "--realtime", "--from"])
         .arg(log)
         .arg("-o")
-        .arg(out);
+        .arg(out)
+        .args(["--pairs-in-flight", &in_flight.to_string()]);
     let what = format!("{} live --from {}", binary.display(), log.display());
     let printed = run_child(&mut cmd, &what)?;
     parse_live_summary(&printed).with_context(|| format!("{what}: it printed no summary line"))
@@ -406,19 +418,19 @@ fn offline_table(
 }
 
 /// The live table: pairs processed of those possible, and the latency's medians.
-fn live_table(binaries: &[Binary], rates: &[f64], runs: &[Vec<Vec<LiveRun>>]) -> String {
+fn live_table(binaries: &[Binary], settings: &[LiveSetting], runs: &[Vec<Vec<LiveRun>>]) -> String {
     let mut s = String::from(
-        "| binary | fps | pairs processed (each run) | latency p50 ms | latency p99 ms |\n| --- | --- | --- | --- | --- |\n",
+        "| binary | fps | pairs in flight | pairs processed (each run) | latency p50 ms | latency p99 ms |\n| --- | --- | --- | --- | --- | --- |\n",
     );
     for (b, binary) in binaries.iter().enumerate() {
-        for (i, fps) in rates.iter().enumerate() {
+        for (i, LiveSetting { fps, in_flight }) in settings.iter().enumerate() {
             let r = &runs[b][i];
             let counts: Vec<String> = r
                 .iter()
                 .map(|r| format!("{}/{}", r.processed, r.possible))
                 .collect();
             s.push_str(&format!(
-                "| {} | {fps} | {} | {} | {} |\n",
+                "| {} | {fps} | {in_flight} | {} | {} | {} |\n",
                 binary.label,
                 counts.join(", "),
                 fmt_opt(median(r.iter().map(|r| r.p50_ms).collect()), 1),
