@@ -213,7 +213,8 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
         return network_pair(cfg, inputs, depth_guide.as_mut());
     }
     // The flows' round trip, measured once: the forward-backward occlusion of every
-    // refinement and of the scene flow, and the flow's own error for the checks.
+    // refinement, the alignment, the output check and the scene flow, and the flow's
+    // own error for the checks.
     let round_trip = round_trip_error_px(inputs.forward_flow, inputs.backward_flow);
     let occlusion = occlusion_from_round_trip(&round_trip, cfg.refine.consistency_threshold_px);
     let mut refine_input = RefineInput::new(
@@ -375,8 +376,6 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             // The checked mask already says which flow targets move with the camera; frame
             // t+1's unchecked mask would veto the pixels the check gave back.
             second.rigidity1 = None;
-            // Same flows, same forward-backward occlusion.
-            second.occlusion = Some(&first.occlusion);
             // A second solve that fails keeps the first (its error is not the pair's).
             // So does one that explains clearly less of the image than the first.
             if let Ok(r) = refine::refine_camera_motion(&cfg.refine, &second, &first.cam1_from_cam0)
@@ -423,7 +422,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
     // Dense alignment of the rigid region from the flow pose (refine::direct): on the
     // mask the last refinement used, without the pixels the flows call occluded.
     let mut aligned = false;
-    if let (Some(direct), Ok(r)) = (&cfg.direct, &result) {
+    if let (Some(direct), Ok(_)) = (&cfg.direct, &result) {
         let support = match (&checked, rigidity_dropped) {
             _ if mask_outweighed => None,
             (Some(mask), _) => Some(mask),
@@ -437,7 +436,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
             depth0_m: &f0.depth_m,
             depth1_m: &inputs.frame1.depth_m,
             rigidity0: support,
-            occlusion: Some(&r.occlusion),
+            occlusion: Some(&occlusion),
         };
         let outcome = refine::direct::align(direct, &input, &cam1_from_cam0)
             .map_err(|e| PairError::Inputs(e.to_string()))?;
@@ -478,7 +477,7 @@ pub fn estimate_pair(cfg: &PoseConfig, inputs: &PairInputs) -> Result<PairResult
                         // The calibrated decision follows the snap, region by region.
                         uncertainty: None,
                     },
-                    result.as_ref().ok().map(|r| &r.occlusion),
+                    result.is_ok().then_some(&occlusion),
                 ),
                 (_, _, Some(mask0)) => mask0.clone(),
                 (_, _, None) => all_rigid_like(f0),
